@@ -1,0 +1,1 @@
+"""VehicleAdapter implementations (MAVLink, CAN, detached CCL)."""

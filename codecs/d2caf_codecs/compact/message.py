@@ -1,0 +1,341 @@
+"""Compiled compact messages and message sets: the ``Codec`` and ``CodecSet`` of compact specs."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from d2caf.codec import Codec, CodecSet, Message
+from d2caf.errors import DecodeError, EncodeError, SpecError
+from d2caf.plugins import PluginRegistry
+from d2caf.plugins import registry as default_plugins
+from d2caf_codecs.compact import codegen
+from d2caf_codecs.compact.bitio import BitReader, BitWriter, TraceWriter
+from d2caf_codecs.compact.fields import Field, check_keys
+from d2caf_codecs.compact.spec import HeaderSpec, MessageSpec, SetSpec, parse_spec, read_spec_file
+
+__all__ = ["CompactMessage", "MessageSet", "load_message_set", "message_set_from_text"]
+
+
+def _sha256(form: Any) -> str:
+    text = json.dumps(form, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+class Header:
+    """The message-type header of a set.
+
+    ``prefix``: ids 1..15 cost 5 bits (``0`` + 4 bits), 16..1039 cost 12 (``10`` + 10 bits),
+    1040..66575 cost 18 (``11`` + 16 bits); id 0 is never used, so zero bits are padding.
+    ``fixed``: the id in a fixed number of bits (CCL's mode byte).
+    """
+
+    def __init__(self, spec: HeaderSpec) -> None:
+        self.spec = spec
+
+    def code(self, message_id: int) -> tuple[int, int]:
+        """``(code, width)`` of the header of ``message_id``."""
+        if self.spec.kind == "fixed":
+            return message_id, self.spec.bits
+        if message_id < 16:
+            return message_id, 5
+        if message_id < 1040:
+            return (0b10 << 10) | (message_id - 16), 12
+        return (0b11 << 16) | (message_id - 1040), 18
+
+    def read(self, reader: BitReader) -> int:
+        if self.spec.kind == "fixed":
+            return reader.read(self.spec.bits)
+        if not reader.read(1):
+            return reader.read(4)
+        if not reader.read(1):
+            return 16 + reader.read(10)
+        return 1040 + reader.read(16)
+
+    def read_int(self, value: int, nbits: int, pos: int) -> tuple[int, int]:
+        """Header from an integer buffer at bit ``pos``: ``(id, new_pos)``."""
+        reader = BitReader(b"")
+        reader.value, reader.nbits, reader.pos = value, nbits, pos
+        message_id = self.read(reader)
+        return message_id, reader.pos
+
+
+class CompactMessage(Codec):
+    """One compiled message of a compact spec.
+
+    ``encode``/``decode`` run code generated for this message (integer shifts and masks);
+    ``encode_reference``/``decode_reference`` run the interpreted field model on bitstring, the
+    deliberately simple reference the differential tests compare against.
+    """
+
+    def __init__(self, set_name: str, spec: MessageSpec, header: Header, set_form: dict[str, Any]) -> None:
+        if spec.id is None:
+            raise SpecError(f"{set_name}.{spec.name}: a message without an id cannot be a codec")
+        self.set_name = set_name
+        self.name = spec.name
+        self.key = f"{set_name}.{spec.name}"
+        self.id = spec.id
+        self.spec = spec
+        self.fields: list[Field] = spec.fields
+        self.max_bytes = spec.max_bytes
+        self.description = spec.description
+        self.header = header
+        self.header_code, self.header_bits = header.code(spec.id)
+        self._keys = {key for member in self.fields for key in member.keys()}
+        self._form = {
+            "set": set_name,
+            "header": set_form,
+            "name": spec.name,
+            "id": spec.id,
+            "fields": [member.canonical() for member in self.fields],
+        }
+        self._fingerprint = _sha256(self._form)
+        compiled = codegen.compile_message(self)
+        self._encode_bits = compiled.encode_bits
+        self._decode_at = compiled.decode_at
+        self.generated_source = compiled.source
+
+    # -- sizes and identity ---------------------------------------------------------------------
+    @property
+    def min_bits(self) -> int:
+        return self.header_bits + sum(member.min_bits for member in self.fields)
+
+    @property
+    def max_bits(self) -> int:
+        return self.header_bits + sum(member.max_bits for member in self.fields)
+
+    @property
+    def min_bytes(self) -> int:
+        return (self.min_bits + 7) // 8
+
+    @property
+    def max_bytes_used(self) -> int:
+        return (self.max_bits + 7) // 8
+
+    @property
+    def fingerprint(self) -> str:
+        return self._fingerprint
+
+    def canonical(self) -> dict[str, Any]:
+        return dict(self._form)
+
+    # -- the hot path -----------------------------------------------------------------------------
+    def encode_bits(self, value: Mapping[str, Any]) -> tuple[int, int]:
+        """``(bits as an integer, number of bits)``, header included, unpadded."""
+        if not isinstance(value, Mapping):
+            raise EncodeError(f"{self.key}: {value!r} is not a mapping")
+        try:
+            return self._encode_bits(value)
+        except codegen.SlowPath:
+            # The fast path met something unusual; the reference path raises the precise error
+            # (or handles a clamp) and its bits are the same by construction.
+            writer = BitWriter()
+            self.write(value, writer)
+            return writer.acc, writer.nbits
+
+    def encode(self, value: Mapping[str, Any]) -> bytes:
+        acc, nbits = self.encode_bits(value)
+        pad = -nbits % 8
+        return (acc << pad).to_bytes((nbits + pad) // 8, "big")
+
+    def decode(self, data: bytes) -> Message:
+        if not isinstance(data, bytes | bytearray | memoryview):
+            raise DecodeError(f"{self.key}: {type(data).__name__} is not bytes")
+        data = bytes(data)
+        nbits = len(data) * 8
+        value = int.from_bytes(data, "big")
+        message_id, pos = _read_header(self.header, value, nbits, 0)
+        if message_id != self.id:
+            raise DecodeError(f"{self.key}: header holds message id {message_id}, not {self.id}")
+        message, pos = self.decode_body_at(value, nbits, pos)
+        _check_padding(value, nbits, pos, self.key)
+        return message
+
+    def decode_body_at(self, value: int, nbits: int, pos: int) -> tuple[Message, int]:
+        """Decode the body from bit ``pos`` of an integer buffer: ``(message, end position)``."""
+        return self._decode_at(value, nbits, pos)
+
+    # -- the interpreted reference ------------------------------------------------------------------
+    def write(self, value: Mapping[str, Any], writer: BitWriter) -> None:
+        """Write header and fields with the interpreted field model."""
+        if not isinstance(value, Mapping):
+            raise EncodeError(f"{self.key}: {value!r} is not a mapping")
+        check_keys(self.fields, value, "")
+        writer.write(self.header_code, self.header_bits)
+        for member in self.fields:
+            if isinstance(writer, TraceWriter):
+                writer.path = member.path
+            member.encode_from(value, writer)
+
+    def read_body(self, reader: Any) -> Message:
+        out: dict[str, Any] = {}
+        for member in self.fields:
+            member.decode_into(reader, out)
+        return out
+
+    def trace(self, value: Mapping[str, Any]) -> list[tuple[str, int, int]]:
+        """``(field path, code, width)`` for every code written, header first (path ``header``)."""
+        writer = TraceWriter()
+        writer.path = "header"
+        self.write(value, writer)
+        return writer.trace
+
+    def encode_reference(self, value: Mapping[str, Any]) -> bytes:
+        from d2caf_codecs.compact import reference
+
+        return reference.pack(self.trace(value))
+
+    def decode_reference(self, data: bytes) -> Message:
+        from d2caf_codecs.compact import reference
+
+        return reference.unpack_message(self, data)
+
+    def bit_size(self, value: Mapping[str, Any]) -> int:
+        """Exact encoded size of ``value`` in bits, header included."""
+        return self.encode_bits(value)[1]
+
+    def __repr__(self) -> str:
+        return f"<CompactMessage {self.key} id={self.id} bits={self.min_bits}..{self.max_bits}>"
+
+
+def _read_header(header: Header, value: int, nbits: int, pos: int) -> tuple[int, int]:
+    try:
+        return header.read_int(value, nbits, pos)
+    except DecodeError:
+        raise DecodeError(f"truncated header at bit {pos} of {nbits}") from None
+
+
+def _check_padding(value: int, nbits: int, pos: int, key: str) -> None:
+    rest = nbits - pos
+    if rest >= 8:
+        raise DecodeError(f"{key}: {rest // 8} trailing byte(s) after the message")
+    if value & ((1 << rest) - 1):
+        raise DecodeError(f"{key}: padding bits are not zero")
+
+
+class MessageSet(CodecSet):
+    """The compiled messages of one spec, sharing one header."""
+
+    def __init__(self, spec: SetSpec) -> None:
+        self.name = spec.name
+        self.spec = spec
+        self.description = spec.description
+        self.source = spec.source
+        self.header = Header(spec.header)
+        header_form = spec.header.canonical()
+        self._by_key: dict[str, CompactMessage] = {}
+        self._by_id: dict[int, CompactMessage] = {}
+        for message_spec in spec.messages:
+            if message_spec.id is None:
+                continue
+            message = CompactMessage(spec.name, message_spec, self.header, header_form)
+            self._check_fits(message)
+            self._by_key[message.key] = message
+            self._by_id[message.id] = message
+        self._fingerprint = _sha256(
+            {"set": self.name, "header": header_form,
+             "messages": [m.canonical() for m in sorted(self._by_key.values(), key=lambda m: m.id)]}
+        )
+
+    def _check_fits(self, message: CompactMessage) -> None:
+        limit = message.max_bytes
+        if limit is not None and message.max_bits > 8 * limit:
+            widest = sorted(message.fields, key=lambda f: -f.max_bits)[:3]
+            detail = ", ".join(f"{f.name} {f.max_bits}" for f in widest)
+            raise SpecError(
+                f"{self.source}: {message.key}: needs up to {message.max_bits} bits "
+                f"({message.max_bytes_used} bytes), more than max_bytes {limit} "
+                f"({8 * limit} bits); widest fields: {detail}"
+            )
+        if self.header.spec.kind == "fixed" and message.header_code == 0 and message.min_bits < 8:
+            raise SpecError(
+                f"{self.source}: {message.key}: id 0 with fewer than 8 bits would read as padding"
+            )
+
+    @property
+    def codecs(self) -> Mapping[str, CompactMessage]:
+        return dict(self._by_key)
+
+    @property
+    def messages(self) -> list[CompactMessage]:
+        return sorted(self._by_key.values(), key=lambda m: m.id)
+
+    @property
+    def fingerprint(self) -> str:
+        return self._fingerprint
+
+    def __getitem__(self, name: str) -> CompactMessage:
+        key = name if "." in name else f"{self.name}.{name}"
+        try:
+            return self._by_key[key]
+        except KeyError:
+            raise KeyError(f"{key!r}; known: {', '.join(sorted(self._by_key))}") from None
+
+    def by_id(self, message_id: int) -> CompactMessage:
+        try:
+            return self._by_id[message_id]
+        except KeyError:
+            raise DecodeError(f"{self.name}: no message has id {message_id}") from None
+
+    def _decode_one(self, value: int, nbits: int, pos: int) -> tuple[str, Message, int]:
+        message_id, pos = _read_header(self.header, value, nbits, pos)
+        message = self.by_id(message_id)
+        body, pos = message.decode_body_at(value, nbits, pos)
+        return message.key, body, pos
+
+    def decode_any(self, data: bytes) -> tuple[str, Message]:
+        if not isinstance(data, bytes | bytearray | memoryview):
+            raise DecodeError(f"{self.name}: {type(data).__name__} is not bytes")
+        data = bytes(data)
+        nbits = len(data) * 8
+        value = int.from_bytes(data, "big")
+        key, message, pos = self._decode_one(value, nbits, 0)
+        _check_padding(value, nbits, pos, key)
+        return key, message
+
+    def encode_many(self, messages: Sequence[tuple[str, Mapping[str, Any]]]) -> bytes:
+        acc, nbits = 0, 0
+        for index, (name, value) in enumerate(messages):
+            try:
+                codec = self[name]
+            except KeyError as exc:
+                raise EncodeError(f"messages[{index}]: no message {exc}") from None
+            try:
+                bits, width = codec.encode_bits(value)
+            except EncodeError as exc:
+                raise EncodeError(f"messages[{index}] ({codec.key}): {exc}") from None
+            acc, nbits = (acc << width) | bits, nbits + width
+        pad = -nbits % 8
+        return (acc << pad).to_bytes((nbits + pad) // 8, "big")
+
+    def decode_many(self, data: bytes) -> list[tuple[str, Message]]:
+        if not isinstance(data, bytes | bytearray | memoryview):
+            raise DecodeError(f"{self.name}: {type(data).__name__} is not bytes")
+        data = bytes(data)
+        nbits = len(data) * 8
+        value = int.from_bytes(data, "big")
+        out: list[tuple[str, Message]] = []
+        pos = 0
+        while True:
+            rest = nbits - pos
+            if rest < 8 and not value & ((1 << rest) - 1):
+                return out  # only zero padding is left
+            key, message, pos = self._decode_one(value, nbits, pos)
+            out.append((key, message))
+
+    def __repr__(self) -> str:
+        return f"<MessageSet {self.name} ({len(self._by_key)} messages) from {self.source}>"
+
+
+def load_message_set(path: str | Path, plugins: PluginRegistry = default_plugins) -> MessageSet:
+    """Compile a compact spec file (the ``compact`` spec format plugin)."""
+    return MessageSet(read_spec_file(path, plugins))
+
+
+def message_set_from_text(text: str, source: str = "<spec>",
+                          plugins: PluginRegistry = default_plugins) -> MessageSet:
+    """Compile a compact spec given as YAML text."""
+    return MessageSet(parse_spec(text, source, plugins))

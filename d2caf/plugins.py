@@ -1,0 +1,187 @@
+"""The plugin registry: every pluggable part of d2caf is found here by key.
+
+Built-in plugins are listed as ``key -> "module:attr"`` strings and imported only when a
+configuration asks for them, so an instance that never talks CAN never imports python-can.
+Third parties add keys through entry points (group ``d2caf.<group>``) or :meth:`PluginRegistry.register`.
+A plugin is checked when it is registered or first loaded; an unknown key raises one
+:class:`~d2caf.errors.PluginError` that lists the known keys.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from importlib import metadata
+from typing import Any
+
+from d2caf.errors import PluginError
+
+__all__ = ["GROUPS", "PluginGroup", "PluginRegistry", "registry"]
+
+Checker = Callable[[Any], str | None]
+"""Returns None when a plugin object has the right shape, else the reason it has not."""
+
+
+def _check_callable(obj: Any) -> str | None:
+    return None if callable(obj) else f"expected a callable, got {type(obj).__name__}"
+
+
+def _check_class_with(*methods: str) -> Checker:
+    def check(obj: Any) -> str | None:
+        if not inspect.isclass(obj):
+            return f"expected a class, got {type(obj).__name__}"
+        missing = [name for name in methods if not callable(getattr(obj, name, None))]
+        if missing:
+            return f"class {obj.__qualname__} lacks method(s) {', '.join(missing)}"
+        return None
+
+    return check
+
+
+@dataclass(frozen=True)
+class PluginGroup:
+    """One kind of plugin: its name, its built-ins and the check every plugin of it must pass."""
+
+    name: str
+    check: Checker
+    builtins: dict[str, str] = field(default_factory=dict)
+    description: str = ""
+
+    @property
+    def entry_point_group(self) -> str:
+        return f"d2caf.{self.name}"
+
+
+GROUPS: dict[str, PluginGroup] = {
+    group.name: group
+    for group in (
+        PluginGroup(
+            "codecs",
+            _check_callable,
+            {
+                "d2caf": "d2caf_codecs.sets:d2caf_message_set",
+                "ccl": "d2caf_codecs.ccl:ccl_message_set",
+            },
+            "message sets: a callable returning a d2caf.codec.CodecSet",
+        ),
+        PluginGroup(
+            "field_codecs",
+            _check_class_with("encode", "decode"),
+            {
+                "ccl.depth": "d2caf_codecs.ccl:DepthCodec",
+                "ccl.salinity": "d2caf_codecs.ccl:SalinityCodec",
+            },
+            "custom field codecs for compact specs: a FieldCodec subclass",
+        ),
+        PluginGroup(
+            "spec_formats",
+            _check_callable,
+            {"compact": "d2caf_codecs.compact:load_message_set"},
+            "spec file loaders: a callable taking a path and returning a CodecSet",
+        ),
+        PluginGroup("adapters", _check_callable, {}, "vehicle adapters"),
+        PluginGroup("allocators", _check_callable, {}, "task allocators"),
+        PluginGroup("transports", _check_callable, {}, "link transports"),
+        PluginGroup("tasks", _check_callable, {}, "task dictionaries"),
+    )
+}
+
+
+@dataclass
+class _Entry:
+    origin: str
+    target: str | None = None  # "module:attr" for lazily imported plugins
+    loader: Callable[[], Any] | None = None  # entry point load
+    obj: Any = None
+    loaded: bool = False
+
+
+class PluginRegistry:
+    """Keys to plugin objects, per group; lazy, checked, with one clear error for unknown keys."""
+
+    def __init__(self, groups: Iterable[PluginGroup] = GROUPS.values(), *, entry_points: bool = True):
+        self._groups = {group.name: group for group in groups}
+        self._entries: dict[str, dict[str, _Entry]] = {}
+        for group in self._groups.values():
+            entries = {
+                key: _Entry(origin="d2caf (built-in)", target=target)
+                for key, target in group.builtins.items()
+            }
+            self._entries[group.name] = entries
+        if entry_points:
+            self._add_entry_points()
+
+    def _group(self, name: str) -> PluginGroup:
+        try:
+            return self._groups[name]
+        except KeyError:
+            raise PluginError(
+                f"unknown plugin group {name!r}; known groups: {', '.join(sorted(self._groups))}"
+            ) from None
+
+    def _add_entry_points(self) -> None:
+        for group in self._groups.values():
+            for entry_point in metadata.entry_points(group=group.entry_point_group):
+                dist = entry_point.dist.name if entry_point.dist is not None else "unknown"
+                origin = f"distribution {dist!r} (entry point {entry_point.value})"
+                self._add(group.name, entry_point.name, _Entry(origin, loader=entry_point.load))
+
+    def _add(self, group: str, key: str, entry: _Entry) -> None:
+        entries = self._entries[group]
+        if key in entries:
+            raise PluginError(
+                f"{group} plugin {key!r} from {entry.origin} clashes with the one from "
+                f"{entries[key].origin}"
+            )
+        entries[key] = entry
+
+    def register(self, group: str, key: str, obj: Any, *, origin: str = "register()") -> None:
+        """Add a plugin object under ``key``; it is checked now, and duplicates are refused."""
+        spec = self._group(group)
+        reason = spec.check(obj)
+        if reason is not None:
+            raise PluginError(f"{group} plugin {key!r} from {origin}: {reason}")
+        self._add(group, key, _Entry(origin, obj=obj, loaded=True))
+
+    def unregister(self, group: str, key: str) -> None:
+        """Remove a plugin (no error if absent): for tests and interactive sessions."""
+        self._entries[self._group(group).name].pop(key, None)
+
+    def keys(self, group: str) -> list[str]:
+        """The known keys of a group, sorted."""
+        return sorted(self._entries[self._group(group).name])
+
+    def load(self, group: str, key: str) -> Any:
+        """The plugin object for ``key``, imported on first use and checked then."""
+        spec = self._group(group)
+        entries = self._entries[spec.name]
+        entry = entries.get(key)
+        if entry is None:
+            known = ", ".join(sorted(entries)) or "none"
+            raise PluginError(f"unknown {group} plugin {key!r}; known keys: {known}")
+        if not entry.loaded:
+            entry.obj = self._import(group, key, entry)
+            reason = spec.check(entry.obj)
+            if reason is not None:
+                raise PluginError(f"{group} plugin {key!r} from {entry.origin}: {reason}")
+            entry.loaded = True
+        return entry.obj
+
+    @staticmethod
+    def _import(group: str, key: str, entry: _Entry) -> Any:
+        try:
+            if entry.loader is not None:
+                return entry.loader()
+            if entry.target is None:
+                raise PluginError(f"{group} plugin {key!r} has neither a target nor a loader")
+            module_name, _, attr = entry.target.partition(":")
+            module = importlib.import_module(module_name)
+            return getattr(module, attr)
+        except (ImportError, AttributeError) as exc:
+            raise PluginError(f"{group} plugin {key!r} from {entry.origin} cannot load: {exc}") from exc
+
+
+registry = PluginRegistry()
+"""The process-wide registry: built-ins plus every installed entry point."""

@@ -1,0 +1,83 @@
+# The d2caf message set: what instances say to each other over links of tens of bytes a minute.
+# Positions are east/north metres from the squad's datum (set in the instance configuration),
+# times are UTC seconds of the day; receivers place them with their own clock.
+set: d2caf
+description: Squad coordination messages of d2caf (status, tasks, task updates, synchronisation).
+header: prefix
+messages:
+  - name: TaskId
+    description: A task's identity, unique in the squad - the creating instance and its sequence number.
+    fields:
+      - {name: creator, kind: uint, max: 63, description: id of the instance that created the task}
+      - {name: sequence, kind: uint, max: 1023, description: the creator's task counter (wraps)}
+
+  - name: Status
+    id: 1
+    max_bytes: 16
+    description: Where a vehicle is, what it is doing and what it can do.
+    fields:
+      - {name: sender, kind: uint, max: 63}
+      - {name: time_of_day_s, kind: real, min: 0, max: 86396, resolution: 4}
+      - {name: east_m, kind: real, min: -32768, max: 32766, resolution: 2}
+      - {name: north_m, kind: real, min: -32768, max: 32766, resolution: 2}
+      - {name: depth_m, kind: real, min: 0, max: 1000, resolution: 0.5}
+      - {name: heading_deg, kind: real, min: 0, max: 360 - 360/256, resolution: 360/256}
+      - {name: speed_mps, kind: real, min: 0, max: 6.3, resolution: 0.1, clamp: true}
+      - {name: energy_pct, kind: uint, max: 100, description: "energy left, percent of full"}
+      - name: current_task
+        kind: message
+        optional: true
+        fields:
+          - {name: task_id, kind: message, message: TaskId}
+          - {name: progress_pct, kind: real, min: 0, max: 100, resolution: 4}
+      - {name: capability_bits, kind: uint, max: 255, description: one bit per task type it can do now}
+      - {name: squad_size, kind: uint, min: 1, max: 64, description: members the sender believes the squad has}
+
+  - name: Task
+    id: 2
+    max_bytes: 14
+    description: A task for the squad - created by a vehicle (a contact to reacquire) or an operator.
+    fields:
+      - {name: task_id, kind: message, message: TaskId}
+      - name: task_type
+        kind: enum
+        bits: 4
+        open: true
+        values: [survey, reacquire, identify, neutralize]
+        description: type from the task dictionary (MCM names; other dictionaries use the codes)
+      - {name: east_m, kind: real, min: -32768, max: 32766, resolution: 2}
+      - {name: north_m, kind: real, min: -32768, max: 32766, resolution: 2}
+      - name: area
+        kind: message
+        optional: true
+        description: a rectangle centred on the position (survey tasks)
+        fields:
+          - {name: width_m, kind: real, min: 0, max: 4092, resolution: 4}
+          - {name: length_m, kind: real, min: 0, max: 4092, resolution: 4}
+          - {name: orientation_deg, kind: real, min: 0, max: 180 - 360/256, resolution: 360/256}
+      - {name: priority, kind: uint, max: 7}
+      - {name: created_time_of_day_s, kind: real, min: 0, max: 86396, resolution: 4}
+      - {name: parameter, kind: uint, max: 1023, optional: true, description: one type parameter (e.g. survey lane spacing in metres)}
+
+  - name: TaskUpdate
+    id: 3
+    max_bytes: 6
+    description: A change of a task's state, announced by the vehicle that made it.
+    fields:
+      - {name: task_id, kind: message, message: TaskId}
+      - name: state
+        kind: enum
+        values: [open, claimed, active, done, failed, abandoned, cancelled, reopened]
+      - {name: vehicle, kind: uint, max: 63}
+      - {name: progress_pct, kind: real, min: 0, max: 100, resolution: 4}
+      - {name: remaining_s, kind: real, min: 0, max: 15300, resolution: 60, optional: true, clamp: true, description: expected time to finish}
+
+  - name: Sync
+    id: 4
+    max_bytes: 6
+    description: Ad hoc coalition forming - who I am, what I can do, how big I think the squad is.
+    fields:
+      - {name: sender, kind: uint, max: 63}
+      - {name: capability_bits, kind: uint, max: 255}
+      - {name: squad_size, kind: uint, min: 1, max: 64}
+      - {name: synchronising, kind: bool, description: the sender is in the synchronisation state}

@@ -1,0 +1,1 @@
+"""Software-in-the-loop simulation: vehicle stubs, MCM world, acoustic channel."""
