@@ -173,7 +173,7 @@ class CodecRegistry:
                     subscriber.on_message(key, message)
                 else:
                     subscriber(key, message)
-            except Exception as exc:  # noqa: BLE001 - collected and re-raised below
+            except Exception as exc:
                 errors.append(exc)
         if errors:
             raise ExceptionGroup(f"{len(errors)} subscriber(s) of {key!r} failed", errors)
@@ -197,10 +197,14 @@ def load_codec_set(name: str, plugins: PluginRegistry = default_plugins) -> Code
     return codec_set
 
 
-def load_spec_file(path: str, fmt: str = "compact", plugins: PluginRegistry = default_plugins) -> CodecSet:
+def load_spec_file(
+    path: str, fmt: str = "compact", plugins: PluginRegistry = default_plugins
+) -> CodecSet:
     """Load a message spec file with the spec format plugin ``fmt``."""
     loader = plugins.load("spec_formats", fmt)
     codec_set = loader(path)
     if not isinstance(codec_set, CodecSet):
-        raise PluginError(f"spec format {fmt!r} returned {type(codec_set).__name__}, not a CodecSet")
+        raise PluginError(
+            f"spec format {fmt!r} returned {type(codec_set).__name__}, not a CodecSet"
+        )
     return codec_set

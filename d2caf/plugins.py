@@ -101,7 +101,9 @@ class _Entry:
 class PluginRegistry:
     """Keys to plugin objects, per group; lazy, checked, with one clear error for unknown keys."""
 
-    def __init__(self, groups: Iterable[PluginGroup] = GROUPS.values(), *, entry_points: bool = True):
+    def __init__(
+        self, groups: Iterable[PluginGroup] = GROUPS.values(), *, entry_points: bool = True
+    ):
         self._groups = {group.name: group for group in groups}
         self._entries: dict[str, dict[str, _Entry]] = {}
         for group in self._groups.values():
@@ -180,7 +182,9 @@ class PluginRegistry:
             module = importlib.import_module(module_name)
             return getattr(module, attr)
         except (ImportError, AttributeError) as exc:
-            raise PluginError(f"{group} plugin {key!r} from {entry.origin} cannot load: {exc}") from exc
+            raise PluginError(
+                f"{group} plugin {key!r} from {entry.origin} cannot load: {exc}"
+            ) from exc
 
 
 registry = PluginRegistry()

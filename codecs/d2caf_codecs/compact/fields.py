@@ -142,7 +142,7 @@ class Field(ABC):
             return
         out[self.name] = self.decode_value(reader)
 
-    def keys(self) -> list[str]:
+    def value_keys(self) -> list[str]:
         """The keys this field occupies in its message (a group occupies its members' keys)."""
         return [self.name]
 
@@ -238,7 +238,9 @@ class IntField(ScalarField):
     ) -> None:
         super().__init__(name, **common)
         self.low, self.high, self.encoding, self.clamp = low, high, encoding, clamp
-        need = bits_for_count(high - low + 1) if encoding == "offset" else bits_for_signed(low, high)
+        need = (
+            bits_for_count(high - low + 1) if encoding == "offset" else bits_for_signed(low, high)
+        )
         self._width = need if bits is None else bits
         self.required_bits = need
 
@@ -274,7 +276,9 @@ class IntField(ScalarField):
         else:
             number = code - (1 << self._width) if code >> (self._width - 1) else code
         if not self.low <= number <= self.high:
-            raise DecodeError(f"{self.path}: code {code} decodes to {number}, outside {self.low}..{self.high}")
+            raise DecodeError(
+                f"{self.path}: code {code} decodes to {number}, outside {self.low}..{self.high}"
+            )
         return number
 
     def _canonical(self) -> dict[str, Any]:
@@ -315,14 +319,24 @@ class RealField(ScalarField):
         self.inverse = 1.0 / self.resolution
         if encoding == "offset":
             self.code_low = 0
-            self.code_high = int(math.floor((self.high - self.low) * self.inverse + 1e-9))
+            self.code_high = math.floor((self.high - self.low) * self.inverse + 1e-9)
             need = bits_for_count(self.code_high + 1)
         else:
-            self.code_low = int(math.ceil(self.low * self.inverse - 1e-9))
-            self.code_high = int(math.floor(self.high * self.inverse + 1e-9))
+            self.code_low = math.ceil(self.low * self.inverse - 1e-9)
+            self.code_high = math.floor(self.high * self.inverse + 1e-9)
             need = bits_for_signed(self.code_low, self.code_high)
         self.required_bits = need
         self._width = need if bits is None else bits
+        # Decoded values: when 1/resolution is a whole number N, value = (code + low*N) / N, one
+        # correctly rounded division that lands on the decimal the spec meant (0.1 steps give 0.3,
+        # not 0.30000000000000004). Otherwise low + code*resolution, rounded to ``digits``.
+        whole = round(self.inverse)
+        offset = self.low if encoding == "offset" else 0.0
+        exact = abs(self.inverse - whole) < 1e-9 * self.inverse and (offset * whole).is_integer()
+        self.divisor: int | None = int(whole) if exact and whole >= 1 else None
+        self.scaled_low = int(offset * whole) if self.divisor else 0
+        if (self.resolution * 2**24).is_integer() and (offset * 2**24).is_integer():
+            self.digits = None  # binary fractions: low + code*resolution is exact already
 
     @property
     def width(self) -> int:
@@ -332,7 +346,7 @@ class RealField(ScalarField):
         if self.rounding == "floor":
             return math.floor(scaled + 1e-9 * max(1.0, abs(scaled)))
         # nearest, half away from zero
-        return int(math.floor(scaled + 0.5)) if scaled >= 0 else -int(math.floor(-scaled + 0.5))
+        return math.floor(scaled + 0.5) if scaled >= 0 else -math.floor(-scaled + 0.5)
 
     def signed_code(self, value: Any) -> int:
         """The code before two's complement wrapping (offset code for offset encoding)."""
@@ -357,6 +371,8 @@ class RealField(ScalarField):
         return code & ((1 << self._width) - 1) if self.encoding != "offset" else code
 
     def value_of(self, signed_code: int) -> float:
+        if self.divisor is not None:
+            return (signed_code + self.scaled_low) / self.divisor
         offset = self.low if self.encoding == "offset" else 0.0
         value = offset + signed_code * self.resolution
         return round(value, self.digits) if self.digits is not None else value
@@ -365,7 +381,9 @@ class RealField(ScalarField):
         if self.encoding != "offset" and code >> (self._width - 1):
             code -= 1 << self._width
         if not self.code_low <= code <= self.code_high:
-            raise DecodeError(f"{self.path}: code {code} is outside {self.code_low}..{self.code_high}")
+            raise DecodeError(
+                f"{self.path}: code {code} is outside {self.code_low}..{self.code_high}"
+            )
         return self.value_of(code)
 
     def _canonical(self) -> dict[str, Any]:
@@ -502,7 +520,9 @@ class FieldCodec(ABC):
 class CustomField(ScalarField):
     kind = "custom"
 
-    def __init__(self, name: str, key: str, codec: FieldCodec, *, clamp: bool = False, **common: Any):
+    def __init__(
+        self, name: str, key: str, codec: FieldCodec, *, clamp: bool = False, **common: Any
+    ):
         super().__init__(name, **common)
         self.key, self.codec, self.clamp = key, codec, clamp
 
@@ -532,7 +552,9 @@ class CustomField(ScalarField):
         except (ValueError, TypeError, OverflowError) as exc:
             raise EncodeError(f"{self.path}: {value!r}: {exc}") from None
         if not 0 <= code < (1 << self.codec.bits):
-            raise EncodeError(f"{self.path}: codec {self.key} gave code {code}, not {self.codec.bits} bits")
+            raise EncodeError(
+                f"{self.path}: codec {self.key} gave code {code}, not {self.codec.bits} bits"
+            )
         return code
 
     def from_code(self, code: int) -> Any:
@@ -544,7 +566,11 @@ class CustomField(ScalarField):
             raise DecodeError(f"{self.path}: code {code}: {exc}") from None
 
     def _canonical(self) -> dict[str, Any]:
-        form: dict[str, Any] = {"codec": self.key, "bits": self.codec.bits, "params": self.codec.params()}
+        form: dict[str, Any] = {
+            "codec": self.key,
+            "bits": self.codec.bits,
+            "params": self.codec.params(),
+        }
         if self.clamp:
             form["clamp"] = True
         form.update(self._order_form())
@@ -565,20 +591,24 @@ class GroupField(ScalarField):
 
     kind = "group"
 
-    def __init__(self, name: str, members: Sequence[ScalarField], *, order: str = "msb_first", **common: Any):
+    def __init__(
+        self, name: str, members: Sequence[ScalarField], *, order: str = "msb_first", **common: Any
+    ):
         super().__init__(name, **common)
         self.members = list(members)
         self.order = order
         self._width = sum(member.width for member in self.members)
         # members as written most significant first
-        self._msb_first = list(reversed(self.members)) if order == "lsb_first" else list(self.members)
+        self._msb_first = (
+            list(reversed(self.members)) if order == "lsb_first" else list(self.members)
+        )
 
     @property
     def width(self) -> int:
         return self._width
 
-    def keys(self) -> list[str]:
-        return [key for member in self.members for key in member.keys()]
+    def value_keys(self) -> list[str]:
+        return [key for member in self.members for key in member.value_keys()]
 
     def set_path(self, prefix: str) -> None:
         super().set_path(prefix)
@@ -613,7 +643,10 @@ class GroupField(ScalarField):
         out.update(self.decode_value(reader))
 
     def _canonical(self) -> dict[str, Any]:
-        form: dict[str, Any] = {"order": self.order, "fields": [m.canonical() for m in self.members]}
+        form: dict[str, Any] = {
+            "order": self.order,
+            "fields": [m.canonical() for m in self.members],
+        }
         form.update(self._order_form())
         return form
 
@@ -692,8 +725,14 @@ class StringField(BytesField):
     kind = "string"
 
     def __init__(
-        self, name: str, min_length: int, max_length: int, *, encoding: str = "utf-8",
-        nul_padded: bool = False, **common: Any,
+        self,
+        name: str,
+        min_length: int,
+        max_length: int,
+        *,
+        encoding: str = "utf-8",
+        nul_padded: bool = False,
+        **common: Any,
     ) -> None:
         super().__init__(name, min_length, max_length, **common)
         self.encoding = encoding
@@ -705,11 +744,14 @@ class StringField(BytesField):
         try:
             payload = value.encode(self.encoding)
         except UnicodeEncodeError:
-            raise EncodeError(f"{self.path}: {value!r} cannot be written as {self.encoding}") from None
+            raise EncodeError(
+                f"{self.path}: {value!r} cannot be written as {self.encoding}"
+            ) from None
         if self.nul_padded:
             if payload.endswith(b"\0"):
                 raise EncodeError(f"{self.path}: a NUL-padded string cannot end with NUL")
-            self._check_length(len(payload), "bytes") if len(payload) > self.length.high else None
+            if len(payload) > self.length.high:
+                self._check_length(len(payload))
             payload = payload.ljust(self.length.high, b"\0")
         return payload
 
@@ -735,7 +777,9 @@ class ArrayField(Field):
 
     kind = "array"
 
-    def __init__(self, name: str, items: Field, min_items: int, max_items: int, **common: Any) -> None:
+    def __init__(
+        self, name: str, items: Field, min_items: int, max_items: int, **common: Any
+    ) -> None:
         super().__init__(name, **common)
         self.items = items
         self.count = _Length(min_items, max_items)
@@ -778,7 +822,11 @@ class ArrayField(Field):
         return [self.items.decode_value(reader) for _ in range(count)]
 
     def _canonical(self) -> dict[str, Any]:
-        return {"min_items": self.count.low, "max_items": self.count.high, "items": self.items.canonical()}
+        return {
+            "min_items": self.count.low,
+            "max_items": self.count.high,
+            "items": self.items.canonical(),
+        }
 
     def summary(self) -> str:
         low, high = self.count.low, self.count.high
@@ -791,7 +839,9 @@ class MessageField(Field):
 
     kind = "message"
 
-    def __init__(self, name: str, message_name: str, fields: Sequence[Field], **common: Any) -> None:
+    def __init__(
+        self, name: str, message_name: str, fields: Sequence[Field], **common: Any
+    ) -> None:
         super().__init__(name, **common)
         self.message_name = message_name
         self.fields = list(fields)
@@ -823,7 +873,10 @@ class MessageField(Field):
         return out
 
     def _canonical(self) -> dict[str, Any]:
-        return {"message": self.message_name, "fields": [member.canonical() for member in self.fields]}
+        return {
+            "message": self.message_name,
+            "fields": [member.canonical() for member in self.fields],
+        }
 
     def summary(self) -> str:
         return f"message {self.message_name}"
@@ -831,7 +884,7 @@ class MessageField(Field):
 
 def check_keys(fields: Sequence[Field], value: Mapping[str, Any], path: str) -> None:
     """Refuse keys that name no field (a typo must not be dropped silently)."""
-    known = {key for member in fields for key in member.keys()}
+    known = {key for member in fields for key in member.value_keys()}
     unknown = [key for key in value if key not in known]
     if unknown:
         where = f"{path}: " if path else ""

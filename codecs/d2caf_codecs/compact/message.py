@@ -71,7 +71,9 @@ class CompactMessage(Codec):
     deliberately simple reference the differential tests compare against.
     """
 
-    def __init__(self, set_name: str, spec: MessageSpec, header: Header, set_form: dict[str, Any]) -> None:
+    def __init__(
+        self, set_name: str, spec: MessageSpec, header: Header, set_form: dict[str, Any]
+    ) -> None:
         if spec.id is None:
             raise SpecError(f"{set_name}.{spec.name}: a message without an id cannot be a codec")
         self.set_name = set_name
@@ -84,7 +86,7 @@ class CompactMessage(Codec):
         self.description = spec.description
         self.header = header
         self.header_code, self.header_bits = header.code(spec.id)
-        self._keys = {key for member in self.fields for key in member.keys()}
+        self._keys = {key for member in self.fields for key in member.value_keys()}
         self._form = {
             "set": set_name,
             "header": set_form,
@@ -93,10 +95,36 @@ class CompactMessage(Codec):
             "fields": [member.canonical() for member in self.fields],
         }
         self._fingerprint = _sha256(self._form)
-        compiled = codegen.compile_message(self)
+        compiled = codegen.compile_message(
+            self, self._encode_interpreted, self._wrong_header, self._bad_padding
+        )
         self._encode_bits = compiled.encode_bits
         self._decode_at = compiled.decode_at
         self.generated_source = compiled.source
+        # The generated functions serve as this instance's encode/decode directly: one call less
+        # on the hot path than a method forwarding to them.
+        self.__dict__["encode"] = compiled.encode
+        self.__dict__["decode"] = compiled.decode
+
+    def _encode_interpreted(self, value: Mapping[str, Any]) -> bytes:
+        writer = BitWriter()
+        self.write(value, writer)
+        return writer.to_bytes()
+
+    def _wrong_header(self, data: bytes) -> DecodeError:
+        nbits = len(data) * 8
+        try:
+            message_id, _ = self.header.read_int(int.from_bytes(data, "big"), nbits, 0)
+        except DecodeError:
+            return DecodeError(f"{self.key}: {len(data)} byte(s) are too few for a header")
+        return DecodeError(f"{self.key}: header holds message id {message_id}, not {self.id}")
+
+    def _bad_padding(self, remaining_bits: int) -> DecodeError:
+        if remaining_bits >= 8:
+            return DecodeError(
+                f"{self.key}: {remaining_bits // 8} trailing byte(s) after the message"
+            )
+        return DecodeError(f"{self.key}: padding bits are not zero")
 
     # -- sizes and identity ---------------------------------------------------------------------
     @property
@@ -136,23 +164,15 @@ class CompactMessage(Codec):
             self.write(value, writer)
             return writer.acc, writer.nbits
 
+    # encode and decode are replaced per instance by the generated functions (see __init__);
+    # these definitions document them and serve type checkers.
     def encode(self, value: Mapping[str, Any]) -> bytes:
         acc, nbits = self.encode_bits(value)
         pad = -nbits % 8
         return (acc << pad).to_bytes((nbits + pad) // 8, "big")
 
     def decode(self, data: bytes) -> Message:
-        if not isinstance(data, bytes | bytearray | memoryview):
-            raise DecodeError(f"{self.key}: {type(data).__name__} is not bytes")
-        data = bytes(data)
-        nbits = len(data) * 8
-        value = int.from_bytes(data, "big")
-        message_id, pos = _read_header(self.header, value, nbits, 0)
-        if message_id != self.id:
-            raise DecodeError(f"{self.key}: header holds message id {message_id}, not {self.id}")
-        message, pos = self.decode_body_at(value, nbits, pos)
-        _check_padding(value, nbits, pos, self.key)
-        return message
+        raise NotImplementedError  # pragma: no cover - replaced in __init__
 
     def decode_body_at(self, value: int, nbits: int, pos: int) -> tuple[Message, int]:
         """Decode the body from bit ``pos`` of an integer buffer: ``(message, end position)``."""
@@ -236,8 +256,13 @@ class MessageSet(CodecSet):
             self._by_key[message.key] = message
             self._by_id[message.id] = message
         self._fingerprint = _sha256(
-            {"set": self.name, "header": header_form,
-             "messages": [m.canonical() for m in sorted(self._by_key.values(), key=lambda m: m.id)]}
+            {
+                "set": self.name,
+                "header": header_form,
+                "messages": [
+                    m.canonical() for m in sorted(self._by_key.values(), key=lambda m: m.id)
+                ],
+            }
         )
 
     def _check_fits(self, message: CompactMessage) -> None:
@@ -335,7 +360,8 @@ def load_message_set(path: str | Path, plugins: PluginRegistry = default_plugins
     return MessageSet(read_spec_file(path, plugins))
 
 
-def message_set_from_text(text: str, source: str = "<spec>",
-                          plugins: PluginRegistry = default_plugins) -> MessageSet:
+def message_set_from_text(
+    text: str, source: str = "<spec>", plugins: PluginRegistry = default_plugins
+) -> MessageSet:
     """Compile a compact spec given as YAML text."""
     return MessageSet(parse_spec(text, source, plugins))

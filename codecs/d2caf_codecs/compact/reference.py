@@ -31,7 +31,7 @@ def pack(trace: Sequence[tuple[str, int, int]]) -> bytes:
 
 def bit_string(trace: Sequence[tuple[str, int, int]]) -> str:
     """The bits of a trace as text of 0 and 1."""
-    return _join(trace).bin
+    return str(_join(trace).bin)
 
 
 class BitsReader:

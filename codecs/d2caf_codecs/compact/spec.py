@@ -37,7 +37,14 @@ from d2caf_codecs.compact.fields import (
     StringField,
 )
 
-__all__ = ["HeaderSpec", "MessageSpec", "SetSpec", "evaluate_number", "parse_spec", "read_spec_file"]
+__all__ = [
+    "HeaderSpec",
+    "MessageSpec",
+    "SetSpec",
+    "evaluate_number",
+    "parse_spec",
+    "read_spec_file",
+]
 
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 _FIELD_NAME = re.compile(r"^[a-z][a-z0-9_]*$")
@@ -125,7 +132,9 @@ class HeaderSpec:
     bits: int = 0
 
     def canonical(self) -> dict[str, Any]:
-        return {"kind": self.kind, "bits": self.bits} if self.kind == "fixed" else {"kind": self.kind}
+        return (
+            {"kind": self.kind, "bits": self.bits} if self.kind == "fixed" else {"kind": self.kind}
+        )
 
 
 @dataclass
@@ -179,7 +188,9 @@ class _Loader:
             number = int(number)
         return int(number)
 
-    def choice(self, where: str, spec: Mapping[str, Any], key: str, options: tuple[str, ...]) -> str:
+    def choice(
+        self, where: str, spec: Mapping[str, Any], key: str, options: tuple[str, ...]
+    ) -> str:
         value = spec.get(key, options[0])
         if value not in options:
             raise self.fail(where, f"{key}: {value!r} is not one of {', '.join(options)}")
@@ -209,16 +220,20 @@ class _Loader:
             raise self.fail(where, f"kind: {kind!r} is not one of {', '.join(_KIND_KEYS)}")
         unknown = set(spec) - _COMMON_KEYS - _KIND_KEYS[kind]
         if unknown:
-            raise self.fail(where, f"unknown key(s) {', '.join(sorted(map(str, unknown)))} for kind {kind}")
+            raise self.fail(
+                where, f"unknown key(s) {', '.join(sorted(map(str, unknown)))} for kind {kind}"
+            )
         common = {
             "optional": self.flag(where, spec, "optional"),
             "description": str(spec.get("description", "")),
         }
-        built = getattr(self, f"_kind_{kind}")(where, str(name), spec, common)
+        built: Field = getattr(self, f"_kind_{kind}")(where, str(name), spec, common)
         if "byte_order" in spec:
             byte_order = self.choice(where, spec, "byte_order", ("big", "little"))
             if not isinstance(built, ScalarField) or built.width % 8:
-                raise self.fail(where, "byte_order: only fixed-width fields of whole bytes have one")
+                raise self.fail(
+                    where, "byte_order: only fixed-width fields of whole bytes have one"
+                )
             built._set_byte_order(byte_order)
         if "clamp" in spec and not hasattr(built, "clamp"):
             raise self.fail(where, f"clamp: kind {kind} has no range to clamp to")
@@ -234,8 +249,14 @@ class _Loader:
             raise self.fail(where, f"bits: {bits} is more than 64")
         return bits
 
-    def _int_common(self, where: str, name: str, spec: Mapping[str, Any], common: dict[str, Any],
-                    default_min: int | None) -> Field:
+    def _int_common(
+        self,
+        where: str,
+        name: str,
+        spec: Mapping[str, Any],
+        common: dict[str, Any],
+        default_min: int | None,
+    ) -> Field:
         encoding = self.choice(where, spec, "encoding", ("offset", "twos_complement"))
         low = self.integer(where, spec, "min", default_min)
         high = self.integer(where, spec, "max")
@@ -245,19 +266,32 @@ class _Loader:
         bits = self._bits(where, spec, probe.required_bits)
         if (bits or probe.required_bits) > 64:
             raise self.fail(where, "the range needs more than 64 bits")
-        return IntField(name, low, high, encoding=encoding, bits=bits,
-                        clamp=self.flag(where, spec, "clamp"), **common)
+        return IntField(
+            name,
+            low,
+            high,
+            encoding=encoding,
+            bits=bits,
+            clamp=self.flag(where, spec, "clamp"),
+            **common,
+        )
 
-    def _kind_uint(self, where: str, name: str, spec: Mapping[str, Any], common: dict[str, Any]) -> Field:
+    def _kind_uint(
+        self, where: str, name: str, spec: Mapping[str, Any], common: dict[str, Any]
+    ) -> Field:
         built = self._int_common(where, name, spec, common, 0)
         if isinstance(built, IntField) and built.low < 0:
             raise self.fail(where, f"min: {built.low} is negative for a uint")
         return built
 
-    def _kind_int(self, where: str, name: str, spec: Mapping[str, Any], common: dict[str, Any]) -> Field:
+    def _kind_int(
+        self, where: str, name: str, spec: Mapping[str, Any], common: dict[str, Any]
+    ) -> Field:
         return self._int_common(where, name, spec, common, None)
 
-    def _kind_real(self, where: str, name: str, spec: Mapping[str, Any], common: dict[str, Any]) -> Field:
+    def _kind_real(
+        self, where: str, name: str, spec: Mapping[str, Any], common: dict[str, Any]
+    ) -> Field:
         low = float(self.number(where, spec, "min"))
         high = float(self.number(where, spec, "max"))
         resolution = float(self.number(where, spec, "resolution"))
@@ -273,10 +307,22 @@ class _Loader:
         digits = None if None in places else max(p for p in places if p is not None)
         probe = RealField(name, low, high, resolution, encoding=encoding)
         bits = self._bits(where, spec, probe.required_bits)
-        return RealField(name, low, high, resolution, encoding=encoding, rounding=rounding,
-                         bits=bits, clamp=self.flag(where, spec, "clamp"), digits=digits, **common)
+        return RealField(
+            name,
+            low,
+            high,
+            resolution,
+            encoding=encoding,
+            rounding=rounding,
+            bits=bits,
+            clamp=self.flag(where, spec, "clamp"),
+            digits=digits,
+            **common,
+        )
 
-    def _kind_enum(self, where: str, name: str, spec: Mapping[str, Any], common: dict[str, Any]) -> Field:
+    def _kind_enum(
+        self, where: str, name: str, spec: Mapping[str, Any], common: dict[str, Any]
+    ) -> Field:
         raw = spec.get("values")
         values: dict[str, int] = {}
         if isinstance(raw, list) and raw:
@@ -285,7 +331,9 @@ class _Loader:
         elif isinstance(raw, Mapping) and raw:
             for label, code in raw.items():
                 if not isinstance(code, int) or isinstance(code, bool) or code < 0:
-                    raise self.fail(where, f"values: code {code!r} of {label!r} is not a whole number >= 0")
+                    raise self.fail(
+                        where, f"values: code {code!r} of {label!r} is not a whole number >= 0"
+                    )
                 values[str(label)] = code
         else:
             raise self.fail(where, "values: a non-empty list of names, or a mapping name -> code")
@@ -296,16 +344,29 @@ class _Loader:
                 raise self.fail(where, f"values: {label!r} is not an identifier")
         probe = EnumField(name, values)
         bits = self._bits(where, spec, probe.required_bits)
-        return EnumField(name, values, bits=bits, open_codes=self.flag(where, spec, "open"), **common)
+        return EnumField(
+            name, values, bits=bits, open_codes=self.flag(where, spec, "open"), **common
+        )
 
-    def _kind_bool(self, where: str, name: str, spec: Mapping[str, Any], common: dict[str, Any]) -> Field:
+    def _kind_bool(
+        self, where: str, name: str, spec: Mapping[str, Any], common: dict[str, Any]
+    ) -> Field:
         return BoolField(name, **common)
 
-    def _lengths(self, where: str, spec: Mapping[str, Any], fixed_key: str, low_key: str,
-                 high_key: str, ceiling: int) -> tuple[int, int]:
+    def _lengths(
+        self,
+        where: str,
+        spec: Mapping[str, Any],
+        fixed_key: str,
+        low_key: str,
+        high_key: str,
+        ceiling: int,
+    ) -> tuple[int, int]:
         if fixed_key in spec:
             if low_key in spec or high_key in spec:
-                raise self.fail(where, f"{fixed_key}: give {fixed_key} or {low_key}/{high_key}, not both")
+                raise self.fail(
+                    where, f"{fixed_key}: give {fixed_key} or {low_key}/{high_key}, not both"
+                )
             low = high = self.integer(where, spec, fixed_key)
         else:
             high = self.integer(where, spec, high_key)
@@ -316,20 +377,32 @@ class _Loader:
             raise self.fail(where, f"{high_key}: {high} is more than {ceiling}")
         return low, high
 
-    def _kind_bytes(self, where: str, name: str, spec: Mapping[str, Any], common: dict[str, Any]) -> Field:
+    def _kind_bytes(
+        self, where: str, name: str, spec: Mapping[str, Any], common: dict[str, Any]
+    ) -> Field:
         low, high = self._lengths(where, spec, "length", "min_length", "max_length", 4096)
         return BytesField(name, low, high, **common)
 
-    def _kind_string(self, where: str, name: str, spec: Mapping[str, Any], common: dict[str, Any]) -> Field:
+    def _kind_string(
+        self, where: str, name: str, spec: Mapping[str, Any], common: dict[str, Any]
+    ) -> Field:
         low, high = self._lengths(where, spec, "length", "min_length", "max_length", 4096)
         encoding = self.choice(where, spec, "encoding", ("utf-8", "ascii", "latin-1"))
         padding = self.choice(where, spec, "padding", ("none", "nul"))
         if padding == "nul" and "length" not in spec:
             raise self.fail(where, "padding: nul needs a fixed length")
-        return StringField(name, 0 if padding == "nul" else low, high, encoding=encoding,
-                           nul_padded=padding == "nul", **common)
+        return StringField(
+            name,
+            0 if padding == "nul" else low,
+            high,
+            encoding=encoding,
+            nul_padded=padding == "nul",
+            **common,
+        )
 
-    def _kind_array(self, where: str, name: str, spec: Mapping[str, Any], common: dict[str, Any]) -> Field:
+    def _kind_array(
+        self, where: str, name: str, spec: Mapping[str, Any], common: dict[str, Any]
+    ) -> Field:
         low, high = self._lengths(where, spec, "length", "min_items", "max_items", 1024)
         if "items" not in spec:
             raise self.fail(where, "items: missing")
@@ -338,11 +411,15 @@ class _Loader:
             raise self.fail(where, "items: array items cannot be optional")
         return ArrayField(name, items, low, high, **common)
 
-    def _kind_message(self, where: str, name: str, spec: Mapping[str, Any], common: dict[str, Any]) -> Field:
+    def _kind_message(
+        self, where: str, name: str, spec: Mapping[str, Any], common: dict[str, Any]
+    ) -> Field:
         if ("message" in spec) == ("fields" in spec):
             raise self.fail(where, "give either message (a message name) or fields (inline)")
         if "fields" in spec:
-            return MessageField(name, f"{name} (inline)", self.fields(where, spec["fields"]), **common)
+            return MessageField(
+                name, f"{name} (inline)", self.fields(where, spec["fields"]), **common
+            )
         target = spec["message"]
         if target not in self.raw_messages:
             raise self.fail(where, f"message: {target!r} is not a message of this set")
@@ -356,17 +433,25 @@ class _Loader:
             self.resolving.pop()
         return MessageField(name, str(target), members, **common)
 
-    def _kind_group(self, where: str, name: str, spec: Mapping[str, Any], common: dict[str, Any]) -> Field:
+    def _kind_group(
+        self, where: str, name: str, spec: Mapping[str, Any], common: dict[str, Any]
+    ) -> Field:
         if common["optional"]:
             raise self.fail(where, "optional: a group cannot be optional")
         members = self.fields(where, spec.get("fields"))
         for member in members:
             if not isinstance(member, ScalarField) or member.optional:
-                raise self.fail(f"{where}.{member.name}", "group members must be fixed-width and required")
+                raise self.fail(
+                    f"{where}.{member.name}", "group members must be fixed-width and required"
+                )
         order = self.choice(where, spec, "order", ("msb_first", "lsb_first"))
-        return GroupField(name, [m for m in members if isinstance(m, ScalarField)], order=order, **common)
+        return GroupField(
+            name, [m for m in members if isinstance(m, ScalarField)], order=order, **common
+        )
 
-    def _kind_custom(self, where: str, name: str, spec: Mapping[str, Any], common: dict[str, Any]) -> Field:
+    def _kind_custom(
+        self, where: str, name: str, spec: Mapping[str, Any], common: dict[str, Any]
+    ) -> Field:
         key = spec.get("codec")
         if not isinstance(key, str):
             raise self.fail(where, "codec: missing (the key of a registered field codec)")
@@ -395,7 +480,7 @@ class _Loader:
         for index, spec in enumerate(specs):
             label = spec.get("name") if isinstance(spec, Mapping) else None
             member = self.field(f"{where}.{label or f'fields[{index}]'}", spec)
-            for key in member.keys():
+            for key in member.value_keys():
                 if key in keys:
                     raise self.fail(f"{where}.{key}", "the name is used twice")
                 keys.add(key)
@@ -418,7 +503,9 @@ class _Loader:
             raise SpecError(f"{self.source}: the spec must be a mapping with set and messages")
         unknown = set(document) - {"set", "description", "header", "max_bytes", "messages"}
         if unknown:
-            raise SpecError(f"{self.source}: unknown top-level key(s) {', '.join(sorted(map(str, unknown)))}")
+            raise SpecError(
+                f"{self.source}: unknown top-level key(s) {', '.join(sorted(map(str, unknown)))}"
+            )
         name = document.get("set")
         if not isinstance(name, str) or not re.match(r"^[a-z][a-z0-9_]*$", name):
             raise SpecError(f"{self.source}: set: {name!r} is not a lower-case identifier")
@@ -458,7 +545,9 @@ class _Loader:
             max_bytes = raw.get("max_bytes", default_max)
             if max_bytes is not None and (not isinstance(max_bytes, int) or max_bytes <= 0):
                 raise self.fail(label, f"max_bytes: {max_bytes!r} is not a positive whole number")
-            messages.append(MessageSpec(label, message_id, members, max_bytes, str(raw.get("description", ""))))
+            messages.append(
+                MessageSpec(label, message_id, members, max_bytes, str(raw.get("description", "")))
+            )
         if not ids:
             raise self.fail("", "no message has an id, so none can be sent")
         return SetSpec(name, header, messages, str(document.get("description", "")), self.source)
@@ -466,22 +555,30 @@ class _Loader:
     def _check_id(self, label: str, header: HeaderSpec, message_id: int) -> None:
         if header.kind == "fixed":
             if not 0 <= message_id < (1 << header.bits):
-                raise self.fail(label, f"id: {message_id} does not fit the {header.bits}-bit header")
+                raise self.fail(
+                    label, f"id: {message_id} does not fit the {header.bits}-bit header"
+                )
         elif not 1 <= message_id <= PREFIX_MAX_ID:
-            raise self.fail(label, f"id: {message_id} is not 1..{PREFIX_MAX_ID} (0 is kept for padding)")
+            raise self.fail(
+                label, f"id: {message_id} is not 1..{PREFIX_MAX_ID} (0 is kept for padding)"
+            )
 
 
 PREFIX_MAX_ID = 15 + 1024 + 65536
 
 
-def parse_spec(text: str, source: str = "<spec>", plugins: PluginRegistry = default_plugins) -> SetSpec:
+def parse_spec(
+    text: str, source: str = "<spec>", plugins: PluginRegistry = default_plugins
+) -> SetSpec:
     """Read a spec from YAML text."""
     try:
         document = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" line {mark.line + 1}" if mark is not None else ""
-        raise SpecError(f"{source}:{where} not valid YAML: {getattr(exc, 'problem', exc)}") from None
+        raise SpecError(
+            f"{source}:{where} not valid YAML: {getattr(exc, 'problem', exc)}"
+        ) from None
     return _Loader(source, plugins).load(document)
 
 
