@@ -11,16 +11,64 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
-from d2caf.errors import PluginError
+from d2caf.errors import EncodeError, PluginError
 from d2caf.plugins import PluginRegistry
 from d2caf.plugins import registry as default_plugins
 
-__all__ = ["Codec", "CodecRegistry", "CodecSet", "Message", "Subscriber"]
+__all__ = [
+    "BitSpan",
+    "CheckResult",
+    "Codec",
+    "CodecRegistry",
+    "CodecSet",
+    "FieldInfo",
+    "Message",
+    "SpecFormat",
+    "Subscriber",
+    "spec_format",
+    "load_codec_set",
+    "load_spec_file",
+]
 
 Message = dict[str, Any]
 """A decoded message: snake_case keys with units in their names (``depth_m``)."""
+
+
+@dataclass(frozen=True)
+class FieldInfo:
+    """One row of a message's layout, for ``d2caf spec show``."""
+
+    path: str
+    kind: str
+    domain: str
+    min_bits: int
+    max_bits: int
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class BitSpan:
+    """Where one code sits in an encoded example: bit offset, width and its bits as text."""
+
+    path: str
+    offset: int
+    width: int
+    bits: str
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    """The outcome of one conformance property on one message."""
+
+    key: str
+    prop: str
+    passed: bool
+    examples: int
+    failure: str = ""
 
 
 class Codec(ABC):
@@ -28,6 +76,30 @@ class Codec(ABC):
 
     key: str
     """Registry key, ``"<set>.<Name>"``."""
+
+    description: str = ""
+
+    def field_info(self) -> list[FieldInfo]:
+        """The fields and their sizes (codecs that cannot tell return an empty list)."""
+        return []
+
+    def bit_layout(self, value: Mapping[str, Any] | None = None) -> list[BitSpan]:
+        """Where each code of ``value`` (default: an example value) lies in the encoded bits."""
+        return []
+
+    def example(self) -> Message:
+        """A valid example message (every optional present)."""
+        raise NotImplementedError(f"{self.key} gives no example")
+
+    def to_json(self, message: Message) -> Any:
+        """A JSON-ready form of a decoded message (bytes become hex text)."""
+        return message
+
+    def from_json(self, document: Any) -> Message:
+        """The message a JSON document describes (the inverse of :meth:`to_json`)."""
+        if not isinstance(document, dict):
+            raise EncodeError(f"{self.key}: a JSON object is required, got {type(document).__name__}")
+        return document
 
     @property
     @abstractmethod
@@ -197,14 +269,29 @@ def load_codec_set(name: str, plugins: PluginRegistry = default_plugins) -> Code
     return codec_set
 
 
+class SpecFormat(Protocol):
+    """A spec file format (plugin group ``spec_formats``): loads files and checks their codecs."""
+
+    suffixes: tuple[str, ...]
+
+    def load(self, path: str | Path) -> CodecSet: ...
+
+    def check(
+        self, codec_set: CodecSet, *, max_examples: int, random_frames: int
+    ) -> list[CheckResult]: ...
+
+
+def spec_format(fmt: str = "compact", plugins: PluginRegistry = default_plugins) -> SpecFormat:
+    """The spec format plugin registered as ``fmt``."""
+    found: SpecFormat = plugins.load("spec_formats", fmt)
+    return found
+
+
 def load_spec_file(
-    path: str, fmt: str = "compact", plugins: PluginRegistry = default_plugins
+    path: str | Path, fmt: str = "compact", plugins: PluginRegistry = default_plugins
 ) -> CodecSet:
     """Load a message spec file with the spec format plugin ``fmt``."""
-    loader = plugins.load("spec_formats", fmt)
-    codec_set = loader(path)
+    codec_set = spec_format(fmt, plugins).load(path)
     if not isinstance(codec_set, CodecSet):
-        raise PluginError(
-            f"spec format {fmt!r} returned {type(codec_set).__name__}, not a CodecSet"
-        )
+        raise PluginError(f"spec format {fmt!r} returned {type(codec_set).__name__}, not a CodecSet")
     return codec_set

@@ -40,6 +40,14 @@ def _check_class_with(*methods: str) -> Checker:
     return check
 
 
+def _check_has(*methods: str) -> Checker:
+    def check(obj: Any) -> str | None:
+        missing = [name for name in methods if not callable(getattr(obj, name, None))]
+        return f"lacks method(s) {', '.join(missing)}" if missing else None
+
+    return check
+
+
 @dataclass(frozen=True)
 class PluginGroup:
     """One kind of plugin: its name, its built-ins and the check every plugin of it must pass."""
@@ -77,9 +85,9 @@ GROUPS: dict[str, PluginGroup] = {
         ),
         PluginGroup(
             "spec_formats",
-            _check_callable,
-            {"compact": "d2caf_codecs.compact:load_message_set"},
-            "spec file loaders: a callable taking a path and returning a CodecSet",
+            _check_has("load", "check"),
+            {"compact": "d2caf_codecs.compact.format:COMPACT_FORMAT"},
+            "spec file formats: an object with load(path) and check(codec_set, ...)",
         ),
         PluginGroup("adapters", _check_callable, {}, "vehicle adapters"),
         PluginGroup("allocators", _check_callable, {}, "task allocators"),

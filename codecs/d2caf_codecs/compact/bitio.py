@@ -23,6 +23,9 @@ class BitWriter:
         self.acc = (self.acc << width) | code
         self.nbits += width
 
+    def label(self, path: str) -> None:
+        """Name the field the next codes belong to (only tracing writers keep it)."""
+
     def to_bytes(self) -> bytes:
         pad = -self.nbits % 8
         return (self.acc << pad).to_bytes((self.nbits + pad) // 8, "big")
@@ -41,6 +44,9 @@ class TraceWriter(BitWriter):
     def write(self, code: int, width: int) -> None:
         super().write(code, width)
         self.trace.append((self.path, code, width))
+
+    def label(self, path: str) -> None:
+        self.path = path
 
 
 class BitReader:

@@ -41,6 +41,8 @@ __all__ = [
 class Writer(Protocol):
     def write(self, code: int, width: int) -> None: ...
 
+    def label(self, path: str) -> None: ...
+
 
 class Reader(Protocol):
     def read(self, width: int) -> int: ...
@@ -121,6 +123,7 @@ class Field(ABC):
         """Write this field's entry of ``message`` (presence bit included)."""
         if self.optional:
             value = message.get(self.name)
+            writer.label(f"{self.path}?")
             if value is None:
                 writer.write(0, 1)
                 return
@@ -208,7 +211,9 @@ class ScalarField(Field):
         return self.from_code(code)
 
     def encode_value(self, value: Any, writer: Writer) -> None:
-        writer.write(self.wire_code(value), self.width)
+        code = self.wire_code(value)
+        writer.label(self.path)
+        writer.write(code, self.width)
 
     def decode_value(self, reader: Reader) -> Any:
         return self.unwire_code(reader.read(self.width))
@@ -695,6 +700,7 @@ class BytesField(Field):
     def encode_value(self, value: Any, writer: Writer) -> None:
         payload = self._payload(value)
         self._check_length(len(payload))
+        writer.label(self.path)
         if self.length.width:
             writer.write(len(payload) - self.length.low, self.length.width)
         if payload:
@@ -807,6 +813,7 @@ class ArrayField(Field):
             wanted = f"exactly {low}" if low == high else f"{low}..{high}"
             raise EncodeError(f"{self.path}: {len(value)} items, expected {wanted}")
         if self.count.width:
+            writer.label(f"{self.path}#")
             writer.write(len(value) - low, self.count.width)
         for item in value:
             if item is None:

@@ -8,11 +8,11 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from d2caf.codec import Codec, CodecSet, Message
+from d2caf.codec import BitSpan, Codec, CodecSet, FieldInfo, Message
 from d2caf.errors import DecodeError, EncodeError, SpecError
 from d2caf.plugins import PluginRegistry
 from d2caf.plugins import registry as default_plugins
-from d2caf_codecs.compact import codegen
+from d2caf_codecs.compact import codegen, describe
 from d2caf_codecs.compact.bitio import BitReader, BitWriter, TraceWriter
 from d2caf_codecs.compact.fields import Field, check_keys
 from d2caf_codecs.compact.spec import HeaderSpec, MessageSpec, SetSpec, parse_spec, read_spec_file
@@ -184,10 +184,9 @@ class CompactMessage(Codec):
         if not isinstance(value, Mapping):
             raise EncodeError(f"{self.key}: {value!r} is not a mapping")
         check_keys(self.fields, value, "")
+        writer.label("header")
         writer.write(self.header_code, self.header_bits)
         for member in self.fields:
-            if isinstance(writer, TraceWriter):
-                writer.path = member.path
             member.encode_from(value, writer)
 
     def read_body(self, reader: Any) -> Message:
@@ -199,7 +198,6 @@ class CompactMessage(Codec):
     def trace(self, value: Mapping[str, Any]) -> list[tuple[str, int, int]]:
         """``(field path, code, width)`` for every code written, header first (path ``header``)."""
         writer = TraceWriter()
-        writer.path = "header"
         self.write(value, writer)
         return writer.trace
 
@@ -212,6 +210,24 @@ class CompactMessage(Codec):
         from d2caf_codecs.compact import reference
 
         return reference.unpack_message(self, data)
+
+    # -- introspection (d2caf spec show, the JSON CLI) --------------------------------------------
+    def field_info(self) -> list[FieldInfo]:
+        return describe.field_info(self)
+
+    def example(self) -> Message:
+        return describe.example_message(self)
+
+    def bit_layout(self, value: Mapping[str, Any] | None = None) -> list[BitSpan]:
+        return describe.bit_layout(self, self.example() if value is None else value)
+
+    def to_json(self, message: Message) -> Any:
+        return describe.to_json(self.fields, message)
+
+    def from_json(self, document: Any) -> Message:
+        if not isinstance(document, Mapping):
+            raise EncodeError(f"{self.key}: a JSON object is required, got {type(document).__name__}")
+        return describe.from_json(self.fields, document)
 
     def bit_size(self, value: Mapping[str, Any]) -> int:
         """Exact encoded size of ``value`` in bits, header included."""

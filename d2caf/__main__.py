@@ -1,0 +1,5 @@
+import sys
+
+from d2caf.cli import main
+
+sys.exit(main())

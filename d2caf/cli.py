@@ -1,0 +1,228 @@
+"""The ``d2caf`` command line.
+
+``d2caf spec list | show MESSAGE [--bits] | check FILE``, ``d2caf encode MESSAGE JSON`` and
+``d2caf decode MESSAGE HEX``. ``--spec FILE`` adds the messages of an external spec. Errors print
+one line naming the field and value and exit non-zero; no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from rich import box
+from rich.console import Console
+from rich.table import Table
+
+from d2caf import __version__
+from d2caf.codec import Codec, CodecRegistry, CodecSet, load_spec_file, spec_format
+from d2caf.errors import D2cafError
+
+__all__ = ["main"]
+
+EXIT_ERROR = 1
+EXIT_USAGE = 2
+EXIT_CHECK_FAILED = 3
+
+
+class CliError(D2cafError):
+    """A problem with the command line itself (a missing file, bad JSON or hex)."""
+
+
+def _registry(spec_files: Sequence[str]) -> CodecRegistry:
+    registry = CodecRegistry.from_plugins()
+    for path in spec_files:
+        registry.register_set(load_spec_file(path))
+    return registry
+
+
+def _codec(registry: CodecRegistry, name: str) -> Codec:
+    return registry.find_codec(name)
+
+
+def _console() -> Console:
+    return Console(highlight=False, soft_wrap=False, width=max(100, Console().width))
+
+
+def _size(bits: int) -> str:
+    return f"{bits} b"
+
+
+def cmd_spec_list(args: argparse.Namespace) -> int:
+    registry = _registry(args.spec)
+    console = _console()
+    for codec_set in sorted(registry.sets().values(), key=lambda s: s.name):
+        console.print(_set_table(codec_set))
+    return 0
+
+
+def _set_table(codec_set: CodecSet) -> Table:
+    table = Table(
+        title=f"message set {codec_set.name} (fingerprint {codec_set.fingerprint[:16]})",
+        box=box.SIMPLE_HEAD,
+        title_justify="left",
+    )
+    for column in ("message", "bits", "bytes", "budget", "fingerprint"):
+        table.add_column(column, justify="left" if column in ("message", "fingerprint") else "right")
+    for key, codec in sorted(codec_set.codecs.items(), key=lambda kv: kv[1].min_bits):
+        low, high = codec.min_bits, codec.max_bits
+        bits = f"{low}" if low == high else f"{low}..{high}"
+        size = f"{(low + 7) // 8}" if low == high else f"{(low + 7) // 8}..{(high + 7) // 8}"
+        budget = getattr(codec, "max_bytes", None)
+        table.add_row(key, bits, size, "-" if budget is None else str(budget), codec.fingerprint[:16])
+    return table
+
+
+def cmd_spec_show(args: argparse.Namespace) -> int:
+    registry = _registry(args.spec)
+    codec = _codec(registry, args.message)
+    console = _console()
+    low, high = codec.min_bits, codec.max_bits
+    size = f"{low}" if low == high else f"{low}..{high}"
+    console.print(f"[bold]{codec.key}[/bold]: {size} bits ({(low + 7) // 8}..{(high + 7) // 8} bytes)")
+    if codec.description:
+        console.print(codec.description)
+    console.print(f"fingerprint {codec.fingerprint}")
+    table = Table(box=box.SIMPLE_HEAD)
+    for column in ("field", "kind", "domain", "bits", "description"):
+        table.add_column(column, justify="right" if column == "bits" else "left")
+    for row in codec.field_info():
+        bits = f"{row.min_bits}" if row.min_bits == row.max_bits else f"{row.min_bits}..{row.max_bits}"
+        table.add_row(row.path, row.kind, row.domain, bits, row.description)
+    console.print(table)
+    if args.bits:
+        example = codec.example()
+        spans = codec.bit_layout(example)
+        layout = Table(title="bit layout of an example value (bitstring reference packer)",
+                       box=box.SIMPLE_HEAD, title_justify="left")
+        for column in ("bits", "width", "field", "code"):
+            layout.add_column(column, justify="right" if column in ("bits", "width") else "left")
+        for span in spans:
+            end = span.offset + span.width - 1
+            layout.add_row(f"{span.offset}..{end}", str(span.width), span.path, span.bits)
+        console.print(layout)
+        encoded = codec.encode(example)
+        stream = "".join(span.bits for span in spans)
+        stream += "0" * (-len(stream) % 8)
+        console.print("bytes: " + " ".join(stream[i : i + 8] for i in range(0, len(stream), 8)))
+        console.print(f"hex:   {encoded.hex()}")
+        console.print(f"example: {json.dumps(codec.to_json(example))}")
+    return 0
+
+
+def cmd_spec_check(args: argparse.Namespace) -> int:
+    path = Path(args.file)
+    codec_set = load_spec_file(path)
+    results = spec_format().check(codec_set, max_examples=args.examples, random_frames=args.frames)
+    console = _console()
+    table = Table(title=f"conformance of {path} ({len(codec_set.codecs)} messages)",
+                  box=box.SIMPLE_HEAD, title_justify="left")
+    for column in ("message", "property", "result", "examples"):
+        table.add_column(column, justify="right" if column == "examples" else "left")
+    failures = [result for result in results if not result.passed]
+    for result in results:
+        table.add_row(result.key, result.prop, "ok" if result.passed else "[red]FAILED[/red]",
+                      str(result.examples))
+    console.print(table)
+    for result in failures:
+        console.print(f"[red]{result.key} {result.prop}:[/red] {result.failure}")
+    console.print(f"{len(results) - len(failures)} passed, {len(failures)} failed")
+    return EXIT_CHECK_FAILED if failures else 0
+
+
+def _read_argument(text: str) -> str:
+    """An argument, ``-`` for standard input, or ``@FILE`` for a file's text."""
+    if text == "-":
+        return sys.stdin.read()
+    if text.startswith("@"):
+        try:
+            return Path(text[1:]).read_text(encoding="utf-8")
+        except OSError as exc:
+            raise CliError(f"{text[1:]}: cannot read: {exc.strerror}") from None
+    return text
+
+
+def cmd_encode(args: argparse.Namespace) -> int:
+    registry = _registry(args.spec)
+    codec = _codec(registry, args.message)
+    try:
+        document = json.loads(_read_argument(args.json))
+    except json.JSONDecodeError as exc:
+        raise CliError(f"JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
+    data = codec.encode(codec.from_json(document))
+    print(data.hex())
+    return 0
+
+
+def cmd_decode(args: argparse.Namespace) -> int:
+    registry = _registry(args.spec)
+    codec = _codec(registry, args.message)
+    text = "".join(_read_argument(args.hex).split())
+    if text.lower().startswith("0x"):
+        text = text[2:]
+    try:
+        data = bytes.fromhex(text)
+    except ValueError:
+        raise CliError(f"{args.hex!r} is not hex text") from None
+    message = codec.decode(data)
+    print(json.dumps(codec.to_json(message), indent=None if args.compact else 2))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="d2caf", description="Collaborative autonomy for unmanned maritime squads."
+    )
+    parser.add_argument("--version", action="version", version=f"d2caf {__version__}")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def with_spec(sub: argparse.ArgumentParser) -> argparse.ArgumentParser:
+        sub.add_argument("--spec", action="append", default=[], metavar="FILE",
+                         help="also load the messages of this spec file (repeatable)")
+        return sub
+
+    spec = commands.add_parser("spec", help="message specs: list, show, check")
+    spec_commands = spec.add_subparsers(dest="spec_command", required=True, metavar="SUBCOMMAND")
+    listing = with_spec(spec_commands.add_parser("list", help="every message set and message with sizes"))
+    listing.set_defaults(handler=cmd_spec_list)
+    show = with_spec(spec_commands.add_parser("show", help="a message's fields, widths and fingerprint"))
+    show.add_argument("message", help="<set>.<Name>, e.g. d2caf.Status")
+    show.add_argument("--bits", action="store_true", help="draw the bit layout of an example value")
+    show.set_defaults(handler=cmd_spec_show)
+    check = spec_commands.add_parser("check", help="run the codec conformance kit on a spec file")
+    check.add_argument("file")
+    check.add_argument("--examples", type=int, default=200, help="hypothesis examples per property")
+    check.add_argument("--frames", type=int, default=10_000, help="random frames decoded per message")
+    check.set_defaults(handler=cmd_spec_check)
+
+    encode = with_spec(commands.add_parser("encode", help="JSON -> hex"))
+    encode.add_argument("message")
+    encode.add_argument("json", help="a JSON object, - for standard input, or @FILE")
+    encode.set_defaults(handler=cmd_encode)
+    decode = with_spec(commands.add_parser("decode", help="hex -> JSON"))
+    decode.add_argument("message")
+    decode.add_argument("hex", help="hex text, - for standard input, or @FILE")
+    decode.add_argument("--compact", action="store_true", help="one line of JSON")
+    decode.set_defaults(handler=cmd_decode)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        result: Any = args.handler(args)
+    except D2cafError as exc:
+        print(f"d2caf: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    except BrokenPipeError:  # e.g. `d2caf spec list | head`
+        return 0
+    return int(result)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
