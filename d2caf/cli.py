@@ -45,7 +45,10 @@ def _codec(registry: CodecRegistry, name: str) -> Codec:
 
 
 def _console() -> Console:
-    return Console(highlight=False, soft_wrap=False, width=max(100, Console().width))
+    probe = Console()
+    # Pipes and CI logs get a wide fixed width so that tables do not wrap mid-word.
+    width = probe.width if probe.is_terminal else 140
+    return Console(highlight=False, soft_wrap=False, width=max(100, width))
 
 
 def _size(bits: int) -> str:

@@ -76,6 +76,35 @@ def _reader_at(value: int, nbits: int, remaining: int) -> BitReader:
     return reader
 
 
+def _scaled_expr(field: RealField, value: str) -> str:
+    """``RealField.scaled`` as source (float literals: repr round-trips exactly)."""
+    shifted = f"({value} - {field.offset!r})" if field.offset else value
+    mul, div = field.scale_mul, field.scale_div
+    if mul is None or div is None:
+        return f"{shifted} * {field.inverse!r}"
+    if div == 1:
+        return f"{shifted} * {mul}"
+    if mul == 1:
+        if div & (div - 1) == 0:
+            return f"{shifted} * {1.0 / div!r}"
+        return f"{shifted} / {div}"
+    return f"{shifted} * {mul} / {div}"
+
+
+def _value_expr(field: RealField, code: str) -> str:
+    """``RealField.value_of`` as source."""
+    if field.low_scaled is not None and field.scale_mul is not None and field.scale_div is not None:
+        if field.scale_mul == 1 and field.exact_integers:
+            # exact either way; float literals spare the division (same value as value_of)
+            term = f"{code} * {float(field.scale_div)!r}"
+            return f"{term} + {float(field.low_scaled)!r}" if field.low_scaled else term
+        numerator = code if field.scale_div == 1 else f"{code} * {field.scale_div}"
+        if field.low_scaled:
+            numerator = f"({numerator} + {field.low_scaled})"
+        return f"{numerator} / {field.scale_mul}"
+    return f"{field.offset!r} + {code} * {field.resolution!r}"
+
+
 def _inline_scalar(field: Field) -> bool:
     """Kinds the generator writes inline (everything else calls the field's methods)."""
     if isinstance(field, IntField):
@@ -102,7 +131,6 @@ class _Generator:
             "_bad_count": _bad_count,
             "_reader_at": _reader_at,
             "_BitWriter": BitWriter,
-            "_round": round,
         }
         self.counter = 0
         self.field_names: dict[int, str] = {}
@@ -278,9 +306,7 @@ class _Generator:
                 indent, f"if {value}.__class__ is not float and {value}.__class__ is not int:"
             )
             self.emit(indent + 1, "raise _SlowPath")
-            # float literals: repr round-trips exactly, and a literal is cheaper than a name
-            shifted = value if field.low == 0.0 else f"({value} - {field.low!r})"
-            self.emit(indent, f"{scaled} = {shifted} * {field.inverse!r}")
+            self.emit(indent, f"{scaled} = {_scaled_expr(field, value)}")
             # NaN, infinities and values out of range (clamped or refused) take the slow path
             self.emit(indent, f"if not -0.5 < {scaled} < {field.code_high + 0.5!r}:")
             self.emit(indent + 1, "raise _SlowPath")
@@ -438,12 +464,7 @@ class _Generator:
             if field.code_high < (1 << field.width) - 1:
                 self.emit(indent, f"if {code} > {field.code_high}:")
                 self.emit(indent + 1, f"raise _bad_code({field.path!r}, {code})")
-            if field.divisor is not None:  # the same arithmetic as RealField.value_of
-                numerator = code if field.scaled_low == 0 else f"({code} + {field.scaled_low})"
-                return f"{numerator} / {field.divisor}"
-            scaled = f"{code} * {field.resolution!r}"
-            expr = scaled if field.low == 0.0 else f"{field.low!r} + {scaled}"
-            return f"_round({expr}, {field.digits})" if field.digits is not None else expr
+            return _value_expr(field, code)
         if isinstance(field, EnumField) and field.byte_order == "big":
             names = self.const(dict(field.names), "N")
             label = self.tmp("e")

@@ -29,8 +29,16 @@ __all__ = ["bit_layout", "example_message", "field_info", "from_json", "to_json"
 
 def field_info(message: CompactMessage) -> list[FieldInfo]:
     """Rows for every field, nested ones with dotted paths, header first."""
-    rows = [FieldInfo("(header)", message.header.spec.kind, f"id {message.id}", message.header_bits,
-                      message.header_bits, "message type")]
+    rows = [
+        FieldInfo(
+            "(header)",
+            message.header.spec.kind,
+            f"id {message.id}",
+            message.header_bits,
+            message.header_bits,
+            "message type",
+        )
+    ]
     for member in message.fields:
         _rows(member, member.name, rows)
     return rows
@@ -38,8 +46,11 @@ def field_info(message: CompactMessage) -> list[FieldInfo]:
 
 def _rows(field: Field, path: str, rows: list[FieldInfo]) -> None:
     label = path + ("?" if field.optional else "")
-    rows.append(FieldInfo(label, field.kind, field.summary(), field.min_bits, field.max_bits,
-                          field.description))
+    rows.append(
+        FieldInfo(
+            label, field.kind, field.summary(), field.min_bits, field.max_bits, field.description
+        )
+    )
     if isinstance(field, MessageField):
         for member in field.fields:
             _rows(member, f"{path}.{member.name}", rows)
@@ -62,9 +73,15 @@ def example_value(field: Field) -> Any:
     if isinstance(field, BoolField):
         return True
     if isinstance(field, StringField):
-        return "d2caf"[: field.length.high].ljust(field.length.low, "a") if not field.nul_padded else "d2caf"[: field.length.high]
+        return (
+            "d2caf"[: field.length.high].ljust(field.length.low, "a")
+            if not field.nul_padded
+            else "d2caf"[: field.length.high]
+        )
     if isinstance(field, BytesField):
-        return bytes(range(field.length.high % 256 or 1))[: field.length.high].ljust(field.length.low, b"\0")
+        return bytes(range(field.length.high % 256 or 1))[: field.length.high].ljust(
+            field.length.low, b"\0"
+        )
     if isinstance(field, ArrayField):
         count = min(field.count.high, max(field.count.low, 2))
         return [example_value(field.items) for _ in range(count)]
@@ -165,7 +182,11 @@ def from_json(fields: list[Field], document: Mapping[str, Any], path: str = "") 
 def _value_from_json(field: Field, value: Any, path: str) -> Any:
     if value is None:
         return None
-    if isinstance(field, BytesField) and not isinstance(field, StringField) and isinstance(value, str):
+    if (
+        isinstance(field, BytesField)
+        and not isinstance(field, StringField)
+        and isinstance(value, str)
+    ):
         try:
             return bytes.fromhex(value)
         except ValueError:

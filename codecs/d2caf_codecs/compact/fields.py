@@ -15,6 +15,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from fractions import Fraction
 from typing import Any, ClassVar, Protocol
 
 from d2caf.errors import DecodeError, EncodeError
@@ -110,6 +111,11 @@ class Field(ABC):
     def fixed(self) -> bool:
         return not self.optional and self.value_min_bits == self.value_max_bits
 
+    @property
+    def accepts_none(self) -> bool:
+        """Whether ``None`` is a value of this field itself (a custom codec may say so)."""
+        return False
+
     # -- values -------------------------------------------------------------------------------
     @abstractmethod
     def encode_value(self, value: Any, writer: Writer) -> None:
@@ -134,7 +140,7 @@ class Field(ABC):
             value = message[self.name]
         except KeyError:
             raise EncodeError(f"{self.path}: missing") from None
-        if value is None:
+        if value is None and not self.accepts_none:
             raise EncodeError(f"{self.path}: None given, but the field is not optional")
         self.encode_value(value, writer)
 
@@ -299,53 +305,98 @@ class IntField(ScalarField):
         return f"int {self.low}..{self.high}"
 
 
+_EXACT_LIMIT = 2**53
+
+
+def _ratio(number: Fraction | float) -> tuple[int, int] | None:
+    """``(numerator, denominator)`` of an exact number small enough for float arithmetic."""
+    if isinstance(number, float):
+        if not number.is_integer():
+            return None
+        number = Fraction(int(number))
+    if abs(number.numerator) >= _EXACT_LIMIT or number.denominator >= _EXACT_LIMIT:
+        return None
+    return number.numerator, number.denominator
+
+
 class RealField(ScalarField):
-    """A fixed-point real in ``[min, max]`` at ``resolution``, rounded to nearest (or floor)."""
+    """A fixed-point real in ``[min, max]`` at ``resolution``, rounded to nearest (or floor).
+
+    With a rational resolution ``p/q`` (0.1 is 1/10, ``360/255`` is 24/17) a value scales to
+    ``(value - min) * q / p``, the arithmetic of the legacy formulas (``h * 255 / 360``), so exact
+    halves round as they do there; and a code decodes to ``(code*p + min*q) / q``, one correctly
+    rounded division: 0.1 steps give 17.3, not 17.300000000000001.
+    """
 
     kind = "real"
 
     def __init__(
         self,
         name: str,
-        low: float,
-        high: float,
-        resolution: float,
+        low: Fraction | float,
+        high: Fraction | float,
+        resolution: Fraction | float,
         *,
         encoding: str = "offset",
         rounding: str = "nearest",
         bits: int | None = None,
         clamp: bool = False,
-        digits: int | None = None,
         **common: Any,
     ) -> None:
         super().__init__(name, **common)
         self.low, self.high, self.resolution = float(low), float(high), float(resolution)
-        self.encoding, self.rounding, self.clamp, self.digits = encoding, rounding, clamp, digits
-        self.inverse = 1.0 / self.resolution
+        self.encoding, self.rounding, self.clamp = encoding, rounding, clamp
+        exact_low = Fraction(low) if encoding == "offset" else Fraction(0)
+        exact_resolution = Fraction(resolution) if not isinstance(resolution, float) else None
+        if isinstance(resolution, float) and math.isfinite(resolution):
+            exact_resolution = Fraction(repr(resolution))
+        span = Fraction(high) - Fraction(low)
+        if exact_resolution is None:  # pragma: no cover - evaluate_number gives Fractions
+            raise ValueError(f"{name}: resolution {resolution!r} is not a finite number")
         if encoding == "offset":
             self.code_low = 0
-            self.code_high = math.floor((self.high - self.low) * self.inverse + 1e-9)
+            self.code_high = math.floor(span / exact_resolution)
             need = bits_for_count(self.code_high + 1)
         else:
-            self.code_low = math.ceil(self.low * self.inverse - 1e-9)
-            self.code_high = math.floor(self.high * self.inverse + 1e-9)
+            self.code_low = math.ceil(Fraction(low) / exact_resolution)
+            self.code_high = math.floor(Fraction(high) / exact_resolution)
             need = bits_for_signed(self.code_low, self.code_high)
         self.required_bits = need
         self._width = need if bits is None else bits
-        # Decoded values: when 1/resolution is a whole number N, value = (code + low*N) / N, one
-        # correctly rounded division that lands on the decimal the spec meant (0.1 steps give 0.3,
-        # not 0.30000000000000004). Otherwise low + code*resolution, rounded to ``digits``.
-        whole = round(self.inverse)
-        offset = self.low if encoding == "offset" else 0.0
-        exact = abs(self.inverse - whole) < 1e-9 * self.inverse and (offset * whole).is_integer()
-        self.divisor: int | None = int(whole) if exact and whole >= 1 else None
-        self.scaled_low = int(offset * whole) if self.divisor else 0
-        if (self.resolution * 2**24).is_integer() and (offset * 2**24).is_integer():
-            self.digits = None  # binary fractions: low + code*resolution is exact already
+        self.offset = float(exact_low)
+        ratio = _ratio(exact_resolution)
+        # scale: value -> code space; (mul, div) integers when exact, else a float factor
+        self.scale_mul: int | None = None
+        self.scale_div: int | None = None
+        self.inverse = 1.0 / self.resolution
+        if ratio is not None:
+            self.scale_div, self.scale_mul = ratio  # code = value * q / p for resolution p/q
+        # decode: (code * p + low_q) / q when low*q is whole, else low + code * p / q
+        self.low_scaled: int | None = None
+        if ratio is not None:
+            scaled = exact_low * ratio[1]
+            if scaled.denominator == 1 and abs(scaled.numerator) < _EXACT_LIMIT:
+                self.low_scaled = int(scaled)
+        # whole-number steps from a whole-number min: decoded values are exact floats
+        largest = max(abs(self.code_low), abs(self.code_high)) * (self.scale_div or 0)
+        self.exact_integers = largest + abs(self.low_scaled or 0) < _EXACT_LIMIT
 
     @property
     def width(self) -> int:
         return self._width
+
+    def scaled(self, value: float) -> float:
+        """The value in code units before rounding (the same arithmetic as the hot path)."""
+        shifted = value - self.offset if self.offset else value
+        if self.scale_mul is None or self.scale_div is None:
+            return shifted * self.inverse
+        if self.scale_div == 1:
+            return shifted * self.scale_mul
+        if self.scale_mul == 1:
+            if self.scale_div & (self.scale_div - 1) == 0:  # a power of two: exact reciprocal
+                return shifted * (1.0 / self.scale_div)
+            return shifted / self.scale_div
+        return shifted * self.scale_mul / self.scale_div
 
     def _round(self, scaled: float) -> int:
         if self.rounding == "floor":
@@ -359,8 +410,7 @@ class RealField(ScalarField):
             raise EncodeError(f"{self.path}: {value!r} is not a number")
         if not math.isfinite(value):
             raise EncodeError(f"{self.path}: {value!r} is not a finite number")
-        offset = self.low if self.encoding == "offset" else 0.0
-        code = self._round((value - offset) * self.inverse)
+        code = self._round(self.scaled(value))
         if code < self.code_low:
             if not self.clamp:
                 raise EncodeError(f"{self.path}: {_fmt(value)} is below min {_fmt(self.low)}")
@@ -376,11 +426,16 @@ class RealField(ScalarField):
         return code & ((1 << self._width) - 1) if self.encoding != "offset" else code
 
     def value_of(self, signed_code: int) -> float:
-        if self.divisor is not None:
-            return (signed_code + self.scaled_low) / self.divisor
-        offset = self.low if self.encoding == "offset" else 0.0
-        value = offset + signed_code * self.resolution
-        return round(value, self.digits) if self.digits is not None else value
+        """The decoded value of a code (the same arithmetic as the hot path)."""
+        if (
+            self.low_scaled is not None
+            and self.scale_mul is not None
+            and self.scale_div is not None
+        ):
+            if self.scale_mul == 1 and self.exact_integers:
+                return float(signed_code * self.scale_div + self.low_scaled)
+            return (signed_code * self.scale_div + self.low_scaled) / self.scale_mul
+        return self.offset + signed_code * self.resolution
 
     def from_code(self, code: int) -> float:
         if self.encoding != "offset" and code >> (self._width - 1):
@@ -390,6 +445,10 @@ class RealField(ScalarField):
                 f"{self.path}: code {code} is outside {self.code_low}..{self.code_high}"
             )
         return self.value_of(code)
+
+    def tolerance(self) -> float:
+        """How far a decoded value may lie from the value encoded: half a step."""
+        return self.resolution / 2
 
     def _canonical(self) -> dict[str, Any]:
         form: dict[str, Any] = {
@@ -500,6 +559,8 @@ class FieldCodec(ABC):
     bits: int
     min_value: float | None = None
     max_value: float | None = None
+    accepts_none: bool = False
+    """True when ``None`` is a value of its own (CCL salinity's "no measurement" code)."""
 
     def __init__(self, **params: Any) -> None:
         if params:
@@ -535,9 +596,16 @@ class CustomField(ScalarField):
     def width(self) -> int:
         return self.codec.bits
 
+    @property
+    def accepts_none(self) -> bool:
+        return self.codec.accepts_none
+
     def to_code(self, value: Any) -> int:
         low, high = self.codec.min_value, self.codec.max_value
-        if low is not None or high is not None:
+        if value is None:
+            if not self.codec.accepts_none:
+                raise EncodeError(f"{self.path}: None is not a value of {self.key}")
+        elif low is not None or high is not None:
             if not _is_number(value):
                 raise EncodeError(f"{self.path}: {value!r} is not a number")
             if not math.isfinite(value):
@@ -757,7 +825,9 @@ class StringField(BytesField):
             if payload.endswith(b"\0"):
                 raise EncodeError(f"{self.path}: a NUL-padded string cannot end with NUL")
             if len(payload) > self.length.high:
-                self._check_length(len(payload))
+                raise EncodeError(
+                    f"{self.path}: {len(payload)} bytes, expected at most {self.length.high}"
+                )
             payload = payload.ljust(self.length.high, b"\0")
         return payload
 
@@ -816,7 +886,7 @@ class ArrayField(Field):
             writer.label(f"{self.path}#")
             writer.write(len(value) - low, self.count.width)
         for item in value:
-            if item is None:
+            if item is None and not self.items.accepts_none:
                 raise EncodeError(f"{self.path}[]: None is not an item")
             self.items.encode_value(item, writer)
 

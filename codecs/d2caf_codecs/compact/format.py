@@ -22,7 +22,9 @@ class CompactFormat:
     ) -> list[CheckResult]:
         """Run the codec conformance kit over every message of a compact set."""
         if not isinstance(codec_set, MessageSet):
-            raise SpecError(f"{codec_set.name}: the compact format checks compact message sets only")
+            raise SpecError(
+                f"{codec_set.name}: the compact format checks compact message sets only"
+            )
         from d2caf_codecs.conformance import check_message_set
 
         return check_message_set(codec_set, max_examples=max_examples, random_frames=random_frames)

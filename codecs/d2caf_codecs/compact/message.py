@@ -226,7 +226,9 @@ class CompactMessage(Codec):
 
     def from_json(self, document: Any) -> Message:
         if not isinstance(document, Mapping):
-            raise EncodeError(f"{self.key}: a JSON object is required, got {type(document).__name__}")
+            raise EncodeError(
+                f"{self.key}: a JSON object is required, got {type(document).__name__}"
+            )
         return describe.from_json(self.fields, document)
 
     def bit_size(self, value: Mapping[str, Any]) -> int:

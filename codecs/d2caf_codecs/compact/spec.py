@@ -12,7 +12,7 @@ import operator
 import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from decimal import Decimal
+from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
@@ -75,12 +75,24 @@ _OPERATORS: dict[type, Callable[..., Any]] = {
 }
 
 
-def evaluate_number(value: Any) -> int | float:
-    """A number, or arithmetic text such as ``"180/(2**23-1)"`` (``+ - * / **`` and brackets)."""
+def _exact(number: int | float) -> Fraction | float:
+    """A literal as an exact fraction (0.1 means 1/10), or the float itself if not finite."""
+    if isinstance(number, int):
+        return Fraction(number)
+    return Fraction(repr(number)) if math.isfinite(number) else number
+
+
+def evaluate_number(value: Any) -> Fraction | float:
+    """A number, or arithmetic text such as ``"180/(2**23-1)"`` (``+ - * / **`` and brackets).
+
+    The result is exact (a ``Fraction``) wherever the arithmetic is rational, so that a resolution
+    of ``360/255`` scales values exactly as the legacy formula ``h * 255 / 360`` does; a float
+    only where it cannot be (a fractional power).
+    """
     if isinstance(value, bool):
         raise ValueError(f"{value!r} is not a number")
     if isinstance(value, int | float):
-        return value
+        return _exact(value)
     if not isinstance(value, str):
         raise ValueError(f"{value!r} is not a number")
     try:
@@ -88,21 +100,25 @@ def evaluate_number(value: Any) -> int | float:
     except SyntaxError:
         raise ValueError(f"{value!r} is not a number or arithmetic expression") from None
 
-    def walk(node: ast.AST) -> int | float:
+    def walk(node: ast.AST) -> Fraction | float:
         if isinstance(node, ast.Expression):
             return walk(node.body)
         if isinstance(node, ast.Constant) and isinstance(node.value, int | float):
             if isinstance(node.value, bool):
                 raise ValueError(f"{value!r}: booleans are not numbers")
-            return node.value
+            return _exact(node.value)
         if isinstance(node, ast.BinOp) and type(node.op) in _OPERATORS:
             left, right = walk(node.left), walk(node.right)
-            if isinstance(node.op, ast.Pow) and abs(right) > 64:
-                raise ValueError(f"{value!r}: exponent too large")
-            result: int | float = _OPERATORS[type(node.op)](left, right)
+            operand: Fraction | float | int = right
+            if isinstance(node.op, ast.Pow):
+                if abs(right) > 64:
+                    raise ValueError(f"{value!r}: exponent too large")
+                if isinstance(right, Fraction) and right.denominator == 1:
+                    operand = int(right)  # keeps powers exact
+            result: Fraction | float = _OPERATORS[type(node.op)](left, operand)
             return result
         if isinstance(node, ast.UnaryOp) and type(node.op) in _OPERATORS:
-            unary: int | float = _OPERATORS[type(node.op)](walk(node.operand))
+            unary: Fraction | float = _OPERATORS[type(node.op)](walk(node.operand))
             return unary
         raise ValueError(f"{value!r}: only numbers and + - * / ** are allowed")
 
@@ -110,18 +126,11 @@ def evaluate_number(value: Any) -> int | float:
         number = walk(tree)
     except ZeroDivisionError:
         raise ValueError(f"{value!r} divides by zero") from None
+    if isinstance(number, complex):
+        raise ValueError(f"{value!r} is not a real number")
     if isinstance(number, float) and not math.isfinite(number):
         raise ValueError(f"{value!r} is not finite")
     return number
-
-
-def _decimals(number: float) -> int | None:
-    """Decimal places of a number written exactly in at most 9 of them, else None."""
-    exponent = Decimal(repr(float(number))).normalize().as_tuple().exponent
-    if not isinstance(exponent, int):
-        return None
-    places = max(0, -exponent)
-    return places if places <= 9 else None
 
 
 @dataclass
@@ -182,11 +191,11 @@ class _Loader:
 
     def integer(self, where: str, spec: Mapping[str, Any], key: str, default: Any = None) -> int:
         number = self.number(where, spec, key, default)
-        if isinstance(number, float):
-            if not number.is_integer():
-                raise self.fail(where, f"{key}: {number} is not a whole number")
-            number = int(number)
-        return int(number)
+        if isinstance(number, Fraction) and number.denominator == 1:
+            return int(number)
+        if isinstance(number, int):
+            return number
+        raise self.fail(where, f"{key}: {float(number):g} is not a whole number")
 
     def choice(
         self, where: str, spec: Mapping[str, Any], key: str, options: tuple[str, ...]
@@ -292,19 +301,17 @@ class _Loader:
     def _kind_real(
         self, where: str, name: str, spec: Mapping[str, Any], common: dict[str, Any]
     ) -> Field:
-        low = float(self.number(where, spec, "min"))
-        high = float(self.number(where, spec, "max"))
-        resolution = float(self.number(where, spec, "resolution"))
+        low = self.number(where, spec, "min")
+        high = self.number(where, spec, "max")
+        resolution = self.number(where, spec, "resolution")
         if resolution <= 0:
-            raise self.fail(where, f"resolution: {resolution} is not positive")
+            raise self.fail(where, f"resolution: {float(resolution):g} is not positive")
         if high < low:
-            raise self.fail(where, f"max {high} is below min {low}")
+            raise self.fail(where, f"max {float(high):g} is below min {float(low):g}")
         encoding = self.choice(where, spec, "encoding", ("offset", "twos_complement"))
         rounding = self.choice(where, spec, "rounding", ("nearest", "floor"))
         if (high - low) / resolution > 2**62:
             raise self.fail(where, "the range needs more than 62 bits at this resolution")
-        places = [_decimals(resolution)] + ([_decimals(low)] if encoding == "offset" else [])
-        digits = None if None in places else max(p for p in places if p is not None)
         probe = RealField(name, low, high, resolution, encoding=encoding)
         bits = self._bits(where, spec, probe.required_bits)
         return RealField(
@@ -316,7 +323,6 @@ class _Loader:
             rounding=rounding,
             bits=bits,
             clamp=self.flag(where, spec, "clamp"),
-            digits=digits,
             **common,
         )
 
@@ -393,7 +399,7 @@ class _Loader:
             raise self.fail(where, "padding: nul needs a fixed length")
         return StringField(
             name,
-            0 if padding == "nul" else low,
+            low,
             high,
             encoding=encoding,
             nul_padded=padding == "nul",
