@@ -70,13 +70,17 @@ def _set_table(codec_set: CodecSet) -> Table:
         title_justify="left",
     )
     for column in ("message", "bits", "bytes", "budget", "fingerprint"):
-        table.add_column(column, justify="left" if column in ("message", "fingerprint") else "right")
+        table.add_column(
+            column, justify="left" if column in ("message", "fingerprint") else "right"
+        )
     for key, codec in sorted(codec_set.codecs.items(), key=lambda kv: kv[1].min_bits):
         low, high = codec.min_bits, codec.max_bits
         bits = f"{low}" if low == high else f"{low}..{high}"
         size = f"{(low + 7) // 8}" if low == high else f"{(low + 7) // 8}..{(high + 7) // 8}"
         budget = getattr(codec, "max_bytes", None)
-        table.add_row(key, bits, size, "-" if budget is None else str(budget), codec.fingerprint[:16])
+        table.add_row(
+            key, bits, size, "-" if budget is None else str(budget), codec.fingerprint[:16]
+        )
     return table
 
 
@@ -86,7 +90,9 @@ def cmd_spec_show(args: argparse.Namespace) -> int:
     console = _console()
     low, high = codec.min_bits, codec.max_bits
     size = f"{low}" if low == high else f"{low}..{high}"
-    console.print(f"[bold]{codec.key}[/bold]: {size} bits ({(low + 7) // 8}..{(high + 7) // 8} bytes)")
+    console.print(
+        f"[bold]{codec.key}[/bold]: {size} bits ({(low + 7) // 8}..{(high + 7) // 8} bytes)"
+    )
     if codec.description:
         console.print(codec.description)
     console.print(f"fingerprint {codec.fingerprint}")
@@ -94,14 +100,19 @@ def cmd_spec_show(args: argparse.Namespace) -> int:
     for column in ("field", "kind", "domain", "bits", "description"):
         table.add_column(column, justify="right" if column == "bits" else "left")
     for row in codec.field_info():
-        bits = f"{row.min_bits}" if row.min_bits == row.max_bits else f"{row.min_bits}..{row.max_bits}"
+        bits = (
+            f"{row.min_bits}" if row.min_bits == row.max_bits else f"{row.min_bits}..{row.max_bits}"
+        )
         table.add_row(row.path, row.kind, row.domain, bits, row.description)
     console.print(table)
     if args.bits:
         example = codec.example()
         spans = codec.bit_layout(example)
-        layout = Table(title="bit layout of an example value (bitstring reference packer)",
-                       box=box.SIMPLE_HEAD, title_justify="left")
+        layout = Table(
+            title="bit layout of an example value (bitstring reference packer)",
+            box=box.SIMPLE_HEAD,
+            title_justify="left",
+        )
         for column in ("bits", "width", "field", "code"):
             layout.add_column(column, justify="right" if column in ("bits", "width") else "left")
         for span in spans:
@@ -122,14 +133,21 @@ def cmd_spec_check(args: argparse.Namespace) -> int:
     codec_set = load_spec_file(path)
     results = spec_format().check(codec_set, max_examples=args.examples, random_frames=args.frames)
     console = _console()
-    table = Table(title=f"conformance of {path} ({len(codec_set.codecs)} messages)",
-                  box=box.SIMPLE_HEAD, title_justify="left")
+    table = Table(
+        title=f"conformance of {path} ({len(codec_set.codecs)} messages)",
+        box=box.SIMPLE_HEAD,
+        title_justify="left",
+    )
     for column in ("message", "property", "result", "examples"):
         table.add_column(column, justify="right" if column == "examples" else "left")
     failures = [result for result in results if not result.passed]
     for result in results:
-        table.add_row(result.key, result.prop, "ok" if result.passed else "[red]FAILED[/red]",
-                      str(result.examples))
+        table.add_row(
+            result.key,
+            result.prop,
+            "ok" if result.passed else "[red]FAILED[/red]",
+            str(result.examples),
+        )
     console.print(table)
     for result in failures:
         console.print(f"[red]{result.key} {result.prop}:[/red] {result.failure}")
@@ -184,22 +202,33 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     def with_spec(sub: argparse.ArgumentParser) -> argparse.ArgumentParser:
-        sub.add_argument("--spec", action="append", default=[], metavar="FILE",
-                         help="also load the messages of this spec file (repeatable)")
+        sub.add_argument(
+            "--spec",
+            action="append",
+            default=[],
+            metavar="FILE",
+            help="also load the messages of this spec file (repeatable)",
+        )
         return sub
 
     spec = commands.add_parser("spec", help="message specs: list, show, check")
     spec_commands = spec.add_subparsers(dest="spec_command", required=True, metavar="SUBCOMMAND")
-    listing = with_spec(spec_commands.add_parser("list", help="every message set and message with sizes"))
+    listing = with_spec(
+        spec_commands.add_parser("list", help="every message set and message with sizes")
+    )
     listing.set_defaults(handler=cmd_spec_list)
-    show = with_spec(spec_commands.add_parser("show", help="a message's fields, widths and fingerprint"))
+    show = with_spec(
+        spec_commands.add_parser("show", help="a message's fields, widths and fingerprint")
+    )
     show.add_argument("message", help="<set>.<Name>, e.g. d2caf.Status")
     show.add_argument("--bits", action="store_true", help="draw the bit layout of an example value")
     show.set_defaults(handler=cmd_spec_show)
     check = spec_commands.add_parser("check", help="run the codec conformance kit on a spec file")
     check.add_argument("file")
     check.add_argument("--examples", type=int, default=200, help="hypothesis examples per property")
-    check.add_argument("--frames", type=int, default=10_000, help="random frames decoded per message")
+    check.add_argument(
+        "--frames", type=int, default=10_000, help="random frames decoded per message"
+    )
     check.set_defaults(handler=cmd_spec_check)
 
     encode = with_spec(commands.add_parser("encode", help="JSON -> hex"))

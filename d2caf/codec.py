@@ -29,9 +29,9 @@ __all__ = [
     "Message",
     "SpecFormat",
     "Subscriber",
-    "spec_format",
     "load_codec_set",
     "load_spec_file",
+    "spec_format",
 ]
 
 Message = dict[str, Any]
@@ -98,7 +98,9 @@ class Codec(ABC):
     def from_json(self, document: Any) -> Message:
         """The message a JSON document describes (the inverse of :meth:`to_json`)."""
         if not isinstance(document, dict):
-            raise EncodeError(f"{self.key}: a JSON object is required, got {type(document).__name__}")
+            raise EncodeError(
+                f"{self.key}: a JSON object is required, got {type(document).__name__}"
+            )
         return document
 
     @property
@@ -293,5 +295,7 @@ def load_spec_file(
     """Load a message spec file with the spec format plugin ``fmt``."""
     codec_set = spec_format(fmt, plugins).load(path)
     if not isinstance(codec_set, CodecSet):
-        raise PluginError(f"spec format {fmt!r} returned {type(codec_set).__name__}, not a CodecSet")
+        raise PluginError(
+            f"spec format {fmt!r} returned {type(codec_set).__name__}, not a CodecSet"
+        )
     return codec_set

@@ -182,7 +182,7 @@ class _Generator:
                 "        return (acc << (-n % 8)).to_bytes((n + 7) >> 3, 'big')",
             ]
         encode_bits = [
-            "def encode_bits(v, _int=int):",
+            "def encode_bits(v, _floor=_floor):",
             "    try:",
             *body,
             f"        return acc, n + {self.const_bits}",
@@ -190,7 +190,7 @@ class _Generator:
             "        raise _SlowPath from None",
         ]
         encode = [
-            "def encode(v, _int=int):",
+            "def encode(v, _floor=_floor):",
             "    try:",
             *body,
             *finish,
@@ -307,10 +307,19 @@ class _Generator:
             )
             self.emit(indent + 1, "raise _SlowPath")
             self.emit(indent, f"{scaled} = {_scaled_expr(field, value)}")
-            # NaN, infinities and values out of range (clamped or refused) take the slow path
-            self.emit(indent, f"if not -0.5 < {scaled} < {field.code_high + 0.5!r}:")
-            self.emit(indent + 1, "raise _SlowPath")
-            self.emit(indent, f"{code} = _int({scaled} + 0.5)")
+            limit = field.code_high + 0.5
+            if field.clamp:
+                self.emit(indent, f"if -0.5 < {scaled} < {limit!r}:")
+                self.emit(indent + 1, f"{code} = _floor({scaled} + 0.5)")
+                self.emit(indent, f"elif {scaled} - {scaled}:")  # NaN or infinite: refused
+                self.emit(indent + 1, "raise _SlowPath")
+                self.emit(indent, "else:")
+                self.emit(indent + 1, f"{code} = 0 if {scaled} < 0 else {field.code_high}")
+            else:
+                # NaN, infinities and values out of range take the slow path, which says why
+                self.emit(indent, f"if not -0.5 < {scaled} < {limit!r}:")
+                self.emit(indent + 1, "raise _SlowPath")
+                self.emit(indent, f"{code} = _floor({scaled} + 0.5)")  # math.floor: 2x int()
             return code
         if isinstance(field, EnumField) and _inline_scalar(field):
             table = self.const(dict(field.values), "E")
@@ -512,6 +521,7 @@ def compile_message(
     namespace: dict[str, Any] = dict(generator.consts)
     namespace.update(
         math=math,
+        _floor=math.floor,
         _as_bytes=_as_bytes,
         _slow_encode=slow_encode,
         _wrong_header=wrong_header,

@@ -111,7 +111,7 @@ def evaluate_number(value: Any) -> Fraction | float:
             left, right = walk(node.left), walk(node.right)
             operand: Fraction | float | int = right
             if isinstance(node.op, ast.Pow):
-                if abs(right) > 64:
+                if abs(float(right)) > 64:
                     raise ValueError(f"{value!r}: exponent too large")
                 if isinstance(right, Fraction) and right.denominator == 1:
                     operand = int(right)  # keeps powers exact
