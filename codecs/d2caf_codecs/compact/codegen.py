@@ -105,6 +105,15 @@ def _value_expr(field: RealField, code: str) -> str:
     return f"{field.offset!r} + {code} * {field.resolution!r}"
 
 
+def _runnable(field: Field) -> bool:
+    """Fixed-width and required, all the way down: read and written as part of a run."""
+    if field.optional:
+        return False
+    if isinstance(field, ScalarField):
+        return True
+    return isinstance(field, MessageField) and all(_runnable(member) for member in field.fields)
+
+
 def _inline_scalar(field: Field) -> bool:
     """Kinds the generator writes inline (everything else calls the field's methods)."""
     if isinstance(field, IntField):
@@ -200,15 +209,33 @@ class _Generator:
         ]
         return "\n".join([*encode_bits, "", *encode])
 
-    def encode_fields(self, fields: Sequence[Field], source: str, indent: int) -> None:
+    def encode_fields(
+        self,
+        fields: Sequence[Field],
+        source: str,
+        indent: int,
+        outer_run: list[tuple[str, int]] | None = None,
+    ) -> None:
+        """Emit the packing of ``fields`` of the dict ``source``.
+
+        Codes of consecutive fixed-width fields gather in a run that is packed in one
+        expression; a fixed nested message adds its codes to the ``outer_run`` it is part of.
+        """
         # Every key must be known: count the keys looked up and compare with len() at the end.
         required = sum(len(f.value_keys()) for f in fields if not f.optional)
         has_optional = any(f.optional for f in fields)
         seen = self.tmp("seen") if has_optional else str(required)
         if has_optional:
             self.emit(indent, f"{seen} = {required}")
-        run: list[tuple[str, int]] = []  # codes of consecutive fixed-width fields, packed at once
+        run: list[tuple[str, int]] = [] if outer_run is None else outer_run
         for field in fields:
+            if _runnable(field) and isinstance(field, MessageField):
+                value = self.tmp("x")
+                self.emit(indent, f"{value} = {source}[{field.name!r}]")
+                self.emit(indent, f"if {value}.__class__ is not dict:")
+                self.emit(indent + 1, "raise _SlowPath")
+                self.encode_fields(field.fields, value, indent, run)
+                continue
             if isinstance(field, ScalarField) and not field.optional:
                 if isinstance(field, GroupField):
                     code = self.tmp("g")
@@ -220,7 +247,7 @@ class _Generator:
                 run.append((code, field.width))
                 continue
             self.pack(run, indent)
-            run = []
+            run.clear()
             value = self.tmp("x")
             if field.optional:
                 self.emit(indent, f"{value} = {source}.get({field.name!r})")
@@ -239,7 +266,8 @@ class _Generator:
             else:
                 self.emit(indent, f"{value} = {source}[{field.name!r}]")
                 self.encode_value(field, value, indent)
-        self.pack(run, indent)
+        if outer_run is None:
+            self.pack(run, indent)
         self.emit(indent, f"if len({source}) != {seen}:")
         self.emit(indent + 1, "raise _SlowPath")
 
@@ -373,13 +401,10 @@ class _Generator:
         index = 0
         while index < len(fields):
             field = fields[index]
-            if isinstance(field, ScalarField) and not field.optional:
-                run: list[ScalarField] = []
-                while index < len(fields):
-                    candidate = fields[index]
-                    if not isinstance(candidate, ScalarField) or candidate.optional:
-                        break
-                    run.append(candidate)
+            if _runnable(field):
+                run: list[Field] = []
+                while index < len(fields) and _runnable(fields[index]):
+                    run.append(fields[index])
                     index += 1
                 entries.extend(self.decode_run(run, indent))
                 continue
@@ -398,16 +423,30 @@ class _Generator:
             entries.append(f"{field.name!r}: {local}")
         return "{" + ", ".join(entries) + "}"
 
-    def decode_run(self, run: Sequence[ScalarField], indent: int) -> list[str]:
-        """Consecutive fixed-width fields: one bounds check, constant shifts."""
-        total = sum(field.width for field in run)
+    def decode_run(self, run: Sequence[Field], indent: int) -> list[str]:
+        """Consecutive fixed-width fields: one bounds check, then constant shifts of one word."""
+        total = sum(field.value_max_bits for field in run)
         self.emit(indent, f"if s < {total}:")
         self.emit(indent + 1, f"raise _truncated({total}, nbits)")
-        entries: list[str] = []
         word = self.tmp("w")
-        self.emit(indent, f"{word} = v >> (s - {total})")  # the run's bits, then constant shifts
-        offset = 0
+        self.emit(indent, f"{word} = v >> (s - {total})")
+        entries = self.run_entries(run, word, total, 0, indent)
+        self.emit(indent, f"s -= {total}")
+        return entries
+
+    def run_entries(
+        self, run: Sequence[Field], word: str, total: int, start: int, indent: int
+    ) -> list[str]:
+        entries: list[str] = []
+        offset = start
         for field in run:
+            if isinstance(field, MessageField):
+                members = self.run_entries(field.fields, word, total, offset, indent)
+                entries.append(f"{field.name!r}: {{{', '.join(members)}}}")
+                offset += field.value_max_bits
+                continue
+            if not isinstance(field, ScalarField):  # pragma: no cover - _runnable admits no other
+                raise TypeError(field)
             offset += field.width
             code = self.tmp("c")
             shift = total - offset
@@ -417,7 +456,6 @@ class _Generator:
             entries.append(
                 f"**{expr}" if isinstance(field, GroupField) else f"{field.name!r}: {expr}"
             )
-        self.emit(indent, f"s -= {total}")
         return entries
 
     def decode_value(self, field: Field, indent: int, local: str) -> None:
