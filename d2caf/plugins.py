@@ -104,6 +104,7 @@ class _Entry:
     loader: Callable[[], Any] | None = None  # entry point load
     obj: Any = None
     loaded: bool = False
+    clash: str | None = None  # another distribution provides the same key
 
 
 class PluginRegistry:
@@ -136,7 +137,14 @@ class PluginRegistry:
             for entry_point in metadata.entry_points(group=group.entry_point_group):
                 dist = entry_point.dist.name if entry_point.dist is not None else "unknown"
                 origin = f"distribution {dist!r} (entry point {entry_point.value})"
-                self._add(group.name, entry_point.name, _Entry(origin, loader=entry_point.load))
+                entry = _Entry(origin, loader=entry_point.load)
+                existing = self._entries[group.name].get(entry_point.name)
+                if existing is not None:
+                    # An installed package must not break `import d2caf`: the clash is reported
+                    # when the key is used.
+                    existing.clash = f"{origin} and {existing.origin} both provide it"
+                    continue
+                self._entries[group.name][entry_point.name] = entry
 
     def _add(self, group: str, key: str, entry: _Entry) -> None:
         entries = self._entries[group]
@@ -171,6 +179,8 @@ class PluginRegistry:
         if entry is None:
             known = ", ".join(sorted(entries)) or "none"
             raise PluginError(f"unknown {group} plugin {key!r}; known keys: {known}")
+        if entry.clash is not None:
+            raise PluginError(f"{group} plugin {key!r} is ambiguous: {entry.clash}")
         if not entry.loaded:
             entry.obj = self._import(group, key, entry)
             reason = spec.check(entry.obj)
@@ -189,9 +199,10 @@ class PluginRegistry:
             module_name, _, attr = entry.target.partition(":")
             module = importlib.import_module(module_name)
             return getattr(module, attr)
-        except (ImportError, AttributeError) as exc:
+        except Exception as exc:  # whatever a plugin module raises, the error names the plugin
             raise PluginError(
-                f"{group} plugin {key!r} from {entry.origin} cannot load: {exc}"
+                f"{group} plugin {key!r} from {entry.origin} cannot load: "
+                f"{type(exc).__name__}: {exc}"
             ) from exc
 
 

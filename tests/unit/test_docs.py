@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-GUIDES = sorted((ROOT / "docs").glob("*.md")) + [ROOT / "README.md"]
+GUIDES = [*sorted((ROOT / "docs").glob("*.md")), ROOT / "README.md"]
 
 
 def _blocks(text: str, language: str) -> list[str]:

@@ -66,7 +66,9 @@ class BitReader:
     def read(self, width: int) -> int:
         end = self.pos + width
         if end > self.nbits:
-            raise DecodeError(f"truncated: needs {end} bits, buffer has {self.nbits}")
+            raise DecodeError(
+                f"truncated: needs {width} bit(s) at bit {self.pos}, {self.nbits - self.pos} left"
+            )
         self.pos = end
         return (self.value >> (self.nbits - end)) & ((1 << width) - 1)
 

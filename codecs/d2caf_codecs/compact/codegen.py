@@ -58,10 +58,6 @@ class Compiled:
     source: str
 
 
-def _truncated(needed: int, nbits: int) -> DecodeError:
-    return DecodeError(f"truncated: needs {needed} more bit(s), buffer has {nbits}")
-
-
 def _bad_code(path: str, code: int) -> DecodeError:
     return DecodeError(f"{path}: code {code} is out of range")
 
@@ -135,7 +131,6 @@ class _Generator:
             "_SlowPath": SlowPath,
             "_EncodeError": EncodeError,
             "_DecodeError": DecodeError,
-            "_truncated": _truncated,
             "_bad_code": _bad_code,
             "_bad_count": _bad_count,
             "_reader_at": _reader_at,
@@ -412,7 +407,7 @@ class _Generator:
             local = self.tmp("x")
             if field.optional:
                 self.emit(indent, "if s < 1:")
-                self.emit(indent + 1, "raise _truncated(1, nbits)")
+                self.emit(indent + 1, f"raise _truncated({field.path + '?'!r}, 1, s)")
                 self.emit(indent, "s -= 1")
                 self.emit(indent, "if (v >> s) & 1:")
                 self.decode_value(field, indent + 1, local)
@@ -427,7 +422,7 @@ class _Generator:
         """Consecutive fixed-width fields: one bounds check, then constant shifts of one word."""
         total = sum(field.value_max_bits for field in run)
         self.emit(indent, f"if s < {total}:")
-        self.emit(indent + 1, f"raise _truncated({total}, nbits)")
+        self.emit(indent + 1, f"raise _truncated({run[0].path!r}, {total}, s)")
         word = self.tmp("w")
         self.emit(indent, f"{word} = v >> (s - {total})")
         entries = self.run_entries(run, word, total, 0, indent)
@@ -463,7 +458,7 @@ class _Generator:
         if isinstance(field, ScalarField):
             code = self.tmp("c")
             self.emit(indent, f"if s < {field.width}:")
-            self.emit(indent + 1, f"raise _truncated({field.width}, nbits)")
+            self.emit(indent + 1, f"raise _truncated({field.path!r}, {field.width}, s)")
             self.emit(indent, f"s -= {field.width}")
             self.emit(indent, f"{code} = (v >> s) & {(1 << field.width) - 1}")
             self.emit(indent, f"{local} = {self.scalar_value(field, code, indent)}")
@@ -483,7 +478,7 @@ class _Generator:
         if field.count.width:
             width = field.count.width
             self.emit(indent, f"if s < {width}:")
-            self.emit(indent + 1, f"raise _truncated({width}, nbits)")
+            self.emit(indent + 1, f"raise _truncated({field.path + '#'!r}, {width}, s)")
             self.emit(indent, f"s -= {width}")
             self.emit(indent, f"{count} = ((v >> s) & {(1 << width) - 1}) + {field.count.low}")
             if (1 << width) - 1 + field.count.low > field.count.high:
@@ -557,7 +552,17 @@ def compile_message(
         ]
     )
     namespace: dict[str, Any] = dict(generator.consts)
+    key = message.key
+
+    def truncated(where: str, needed: int, left: int) -> DecodeError:
+        return DecodeError(f"{key}: truncated at {where}: needs {needed} bit(s), {left} left")
+
+    def bad_code(path: str, code: int) -> DecodeError:
+        return DecodeError(f"{key}: {path}: code {code} is out of range")
+
     namespace.update(
+        _truncated=truncated,
+        _bad_code=bad_code,
         math=math,
         _floor=math.floor,
         _as_bytes=_as_bytes,

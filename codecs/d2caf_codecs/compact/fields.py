@@ -180,7 +180,12 @@ class Field(ABC):
         return self.kind
 
     def set_path(self, prefix: str) -> None:
-        self.path = f"{prefix}.{self.name}" if prefix else self.name
+        """Place the field under ``prefix`` (a dotted path; empty at the top of a message)."""
+        self.assign_path(f"{prefix}.{self.name}" if prefix else self.name)
+
+    def assign_path(self, path: str) -> None:
+        """Give the field its full path (error messages), and its children theirs."""
+        self.path = path
 
 
 class ScalarField(Field):
@@ -355,11 +360,11 @@ class RealField(ScalarField):
             raise ValueError(f"{name}: resolution {resolution!r} is not a finite number")
         if encoding == "offset":
             self.code_low = 0
-            self.code_high = math.floor(span / exact_resolution)
+            self.code_high = self._last_code(span / exact_resolution)
             need = bits_for_count(self.code_high + 1)
         else:
-            self.code_low = math.ceil(Fraction(low) / exact_resolution)
-            self.code_high = math.floor(Fraction(high) / exact_resolution)
+            self.code_low = -self._last_code(-Fraction(low) / exact_resolution)
+            self.code_high = self._last_code(Fraction(high) / exact_resolution)
             need = bits_for_signed(self.code_low, self.code_high)
         self.required_bits = need
         self._width = need if bits is None else bits
@@ -384,6 +389,17 @@ class RealField(ScalarField):
     @property
     def width(self) -> int:
         return self._width
+
+    def _last_code(self, steps: Fraction) -> int:
+        """The furthest code a value within the range rounds to.
+
+        With nearest rounding a range that is not a whole number of steps (0..10 at 4) keeps the
+        code its max rounds to (12, 2.5 steps), so that every value in range can be written;
+        with floor rounding the last whole step (8), and values above max are refused.
+        """
+        if self.rounding == "floor":
+            return math.floor(steps)
+        return math.floor(steps + Fraction(1, 2))
 
     def scaled(self, value: float) -> float:
         """The value in code units before rounding (the same arithmetic as the hot path)."""
@@ -411,6 +427,8 @@ class RealField(ScalarField):
         if not math.isfinite(value):
             raise EncodeError(f"{self.path}: {value!r} is not a finite number")
         code = self._round(self.scaled(value))
+        if self.rounding == "floor" and value > self.high and not self.clamp:
+            raise EncodeError(f"{self.path}: {_fmt(value)} is above max {_fmt(self.high)}")
         if code < self.code_low:
             if not self.clamp:
                 raise EncodeError(f"{self.path}: {_fmt(value)} is below min {_fmt(self.low)}")
@@ -683,10 +701,12 @@ class GroupField(ScalarField):
     def value_keys(self) -> list[str]:
         return [key for member in self.members for key in member.value_keys()]
 
-    def set_path(self, prefix: str) -> None:
-        super().set_path(prefix)
+    def assign_path(self, path: str) -> None:
+        # members are flattened into the parent, so they sit beside the group, not under it
+        super().assign_path(path)
+        parent = path if path.endswith("[]") else path.rpartition(".")[0]
         for member in self.members:
-            member.set_path(prefix)
+            member.set_path(parent)
 
     def to_code(self, value: Any) -> int:
         if not isinstance(value, Mapping):
@@ -860,12 +880,9 @@ class ArrayField(Field):
         self.items = items
         self.count = _Length(min_items, max_items)
 
-    def set_path(self, prefix: str) -> None:
-        super().set_path(prefix)
-        self.items.path = f"{self.path}[]"
-        if isinstance(self.items, MessageField | GroupField):
-            self.items.set_path(self.path + "[]")
-            self.items.path = f"{self.path}[]"
+    def assign_path(self, path: str) -> None:
+        super().assign_path(path)
+        self.items.assign_path(f"{path}[]")
 
     @property
     def value_min_bits(self) -> int:
@@ -923,10 +940,10 @@ class MessageField(Field):
         self.message_name = message_name
         self.fields = list(fields)
 
-    def set_path(self, prefix: str) -> None:
-        super().set_path(prefix)
+    def assign_path(self, path: str) -> None:
+        super().assign_path(path)
         for member in self.fields:
-            member.set_path(self.path)
+            member.set_path(path)
 
     @property
     def value_min_bits(self) -> int:

@@ -321,7 +321,10 @@ class MessageSet(CodecSet):
         try:
             return self._by_id[message_id]
         except KeyError:
-            raise DecodeError(f"{self.name}: no message has id {message_id}") from None
+            hint = ""
+            if message_id == 0 and self.header.spec.kind == "prefix":
+                hint = " (zero bits: only the last 0-7 bits of a buffer may be padding)"
+            raise DecodeError(f"{self.name}: no message has id {message_id}{hint}") from None
 
     def _decode_one(self, value: int, nbits: int, pos: int) -> tuple[str, Message, int]:
         message_id, pos = _read_header(self.header, value, nbits, pos)

@@ -44,7 +44,9 @@ class BitsReader:
     def read(self, width: int) -> int:
         end = self.pos + width
         if end > len(self.bits):
-            raise DecodeError(f"truncated: needs {end} bits, buffer has {len(self.bits)}")
+            raise DecodeError(
+                f"truncated: needs {width} bit(s) at bit {self.pos}, {len(self.bits) - self.pos} left"
+            )
         chunk = self.bits[self.pos : end]
         self.pos = end
         return int(chunk.uint) if width else 0

@@ -244,6 +244,8 @@ class _Loader:
                     where, "byte_order: only fixed-width fields of whole bytes have one"
                 )
             built._set_byte_order(byte_order)
+        if "bits" in spec and kind not in ("uint", "int", "real", "enum"):
+            raise self.fail(where, f"bits: kind {kind} has no width to set")
         if "clamp" in spec and not hasattr(built, "clamp"):
             raise self.fail(where, f"clamp: kind {kind} has no range to clamp to")
         return built
@@ -450,6 +452,8 @@ class _Loader:
                 raise self.fail(
                     f"{where}.{member.name}", "group members must be fixed-width and required"
                 )
+            if isinstance(member, GroupField):
+                raise self.fail(f"{where}.{member.name}", "a group cannot hold a group")
         order = self.choice(where, spec, "order", ("msb_first", "lsb_first"))
         return GroupField(
             name, [m for m in members if isinstance(m, ScalarField)], order=order, **common
