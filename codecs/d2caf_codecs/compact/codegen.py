@@ -280,7 +280,13 @@ class _Generator:
         self.add_bits(indent, total)
 
     def encode_value(self, field: Field, value: str, indent: int) -> None:
-        if isinstance(field, ScalarField):
+        if isinstance(field, GroupField):  # an array item: a dict of exactly its members
+            self.emit(
+                indent, f"if {value}.__class__ is not dict or len({value}) != {len(field.members)}:"
+            )
+            self.emit(indent + 1, "raise _SlowPath")
+            self.encode_scalar(field, value, indent)
+        elif isinstance(field, ScalarField):
             self.encode_scalar(field, value, indent)
         elif isinstance(field, MessageField):
             self.emit(indent, f"if {value}.__class__ is not dict:")

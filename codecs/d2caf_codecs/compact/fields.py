@@ -729,8 +729,15 @@ class GroupField(ScalarField):
     def from_code(self, code: int) -> dict[str, Any]:
         return self.decode_members(code)
 
+    def encode_value(self, value: Any, writer: Writer) -> None:
+        # a group as an array item: its value is a dict of the members, nothing else
+        if isinstance(value, Mapping):
+            check_keys(self.members, value, self.path)
+        super().encode_value(value, writer)
+
     def encode_from(self, message: Mapping[str, Any], writer: Writer) -> None:
-        self.encode_value(message, writer)
+        # flattened into its message, whose keys the message checks
+        super().encode_value(message, writer)
 
     def decode_into(self, reader: Reader, out: dict[str, Any]) -> None:
         out.update(self.decode_value(reader))

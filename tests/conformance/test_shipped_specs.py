@@ -1,0 +1,56 @@
+"""The conformance kit over every message of every shipped message set.
+
+Each property of each message is its own test (``test_property[d2caf.Status-round_trip]``), run
+with the active hypothesis profile (``ci``: 2,000 examples each). ``test_random_frames`` feeds
+each decoder 100,000 seeded random frames, half of them behind the message's own header: each
+must decode or raise ``DecodeError``, and those that decode must re-encode to the same bytes.
+"""
+
+from __future__ import annotations
+
+import pytest
+from d2caf_codecs.compact import CompactMessage, MessageSet
+from d2caf_codecs.conformance import (
+    PROPERTIES,
+    RANDOM_FRAMES,
+    check_random_frames,
+    property_test,
+    registered_message_sets,
+)
+
+from d2caf.plugins import registry
+
+RANDOM_FRAME_COUNT = 100_000
+
+SETS = registered_message_sets()
+
+PROPERTY_CASES = [
+    pytest.param(message_set, message, name, id=f"{message.key}-{name}")
+    for message_set in SETS.values()
+    for message in message_set.messages
+    for name in PROPERTIES
+]
+
+FRAME_CASES = [
+    pytest.param(message_set, message, id=f"{message.key}-{RANDOM_FRAMES}")
+    for message_set in SETS.values()
+    for message in message_set.messages
+]
+
+
+def test_the_shipped_sets_are_found(message_sets: dict[str, MessageSet]) -> None:
+    assert "d2caf" in message_sets
+    assert set(message_sets) == set(SETS)
+    assert set(SETS) <= set(registry.keys("codecs"))
+    assert all(message_set.messages for message_set in SETS.values())
+
+
+@pytest.mark.parametrize(("message_set", "message", "name"), PROPERTY_CASES)
+def test_property(message_set: MessageSet, message: CompactMessage, name: str) -> None:
+    property_test(message_set, message, name)()
+
+
+@pytest.mark.parametrize(("message_set", "message"), FRAME_CASES)
+def test_random_frames(message_set: MessageSet, message: CompactMessage) -> None:
+    stats = check_random_frames(message, RANDOM_FRAME_COUNT, message_set=message_set)
+    assert stats.frames == RANDOM_FRAME_COUNT

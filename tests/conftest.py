@@ -1,0 +1,32 @@
+"""Shared test configuration: hypothesis profiles and the shipped message sets.
+
+Profiles: ``dev`` (default, 100 examples) and ``ci`` (2,000 examples, no deadline; the Makefile
+runs the suite with ``HYPOTHESIS_PROFILE=ci``). Pick one with the ``HYPOTHESIS_PROFILE``
+environment variable.
+"""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+from d2caf_codecs.compact import MessageSet
+from d2caf_codecs.conformance import registered_message_sets
+from hypothesis import HealthCheck, settings
+
+settings.register_profile(
+    "ci",
+    max_examples=2000,
+    deadline=None,
+    derandomize=False,
+    print_blob=True,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+settings.register_profile("dev", max_examples=100)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "dev"))
+
+
+@pytest.fixture(scope="session")
+def message_sets() -> dict[str, MessageSet]:
+    """Every shipped compact message set by name (``d2caf``; ``ccl`` once its module exists)."""
+    return registered_message_sets()
