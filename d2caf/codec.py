@@ -126,6 +126,10 @@ class Codec(ABC):
     def decode(self, data: bytes) -> Message:
         """Decode exactly one message from ``data``; raises only ``DecodeError``."""
 
+    def bit_size(self, value: Mapping[str, Any]) -> int:
+        """Exact encoded size in bits (codecs that pack bits say less than whole bytes)."""
+        return 8 * len(self.encode(value))
+
 
 class CodecSet(ABC):
     """The codecs of one message set, sharing a header that tells them apart."""
@@ -153,6 +157,22 @@ class CodecSet(ABC):
     @abstractmethod
     def decode_many(self, data: bytes) -> list[tuple[str, Message]]:
         """Split a buffer made by :meth:`encode_many` back into its messages."""
+
+    @abstractmethod
+    def encode_many_bits(
+        self, messages: Sequence[tuple[str, Mapping[str, Any]]]
+    ) -> tuple[int, int]:
+        """Like :meth:`encode_many`, unpadded: ``(bits as an integer, number of bits)``.
+
+        Frames use it to pack messages right after their header, with no padding between.
+        """
+
+    @abstractmethod
+    def decode_many_bits(self, value: int, nbits: int, pos: int = 0) -> list[tuple[str, Message]]:
+        """Decode the messages from bit ``pos`` of an integer buffer of ``nbits`` bits to its end.
+
+        Only fewer than 8 zero bits may follow the last message (padding).
+        """
 
 
 @runtime_checkable

@@ -12,6 +12,7 @@ Every error d2caf raises on purpose is a :class:`D2cafError`. Errors from driver
     ├── CodecError
     │   ├── EncodeError    a value cannot be encoded (names the field and the value)
     │   └── DecodeError    bytes cannot be decoded; the only error a decoder raises
+    │       └── FrameError a frame is refused (its ``reason``: crc, fingerprint, tag, replay, ...)
     ├── AdapterError       a vehicle adapter failed
     └── TransportError     a transport or link failed
 """
@@ -25,6 +26,7 @@ __all__ = [
     "D2cafError",
     "DecodeError",
     "EncodeError",
+    "FrameError",
     "PluginError",
     "SpecError",
     "TransportError",
@@ -57,6 +59,14 @@ class EncodeError(CodecError):
 
 class DecodeError(CodecError):
     """Bytes cannot be decoded. A decoder raises this and nothing else."""
+
+
+class FrameError(DecodeError):
+    """A frame is refused. ``reason`` is a short machine-readable word for statistics."""
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(f"{reason}: {message}")
+        self.reason = reason
 
 
 class AdapterError(D2cafError):

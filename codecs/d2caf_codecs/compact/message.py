@@ -342,7 +342,9 @@ class MessageSet(CodecSet):
         _check_padding(value, nbits, pos, key)
         return key, message
 
-    def encode_many(self, messages: Sequence[tuple[str, Mapping[str, Any]]]) -> bytes:
+    def encode_many_bits(
+        self, messages: Sequence[tuple[str, Mapping[str, Any]]]
+    ) -> tuple[int, int]:
         acc, nbits = 0, 0
         for index, (name, value) in enumerate(messages):
             try:
@@ -354,23 +356,27 @@ class MessageSet(CodecSet):
             except EncodeError as exc:
                 raise EncodeError(f"messages[{index}] ({codec.key}): {exc}") from None
             acc, nbits = (acc << width) | bits, nbits + width
+        return acc, nbits
+
+    def encode_many(self, messages: Sequence[tuple[str, Mapping[str, Any]]]) -> bytes:
+        acc, nbits = self.encode_many_bits(messages)
         pad = -nbits % 8
         return (acc << pad).to_bytes((nbits + pad) // 8, "big")
 
-    def decode_many(self, data: bytes) -> list[tuple[str, Message]]:
-        if not isinstance(data, bytes | bytearray | memoryview):
-            raise DecodeError(f"{self.name}: {type(data).__name__} is not bytes")
-        data = bytes(data)
-        nbits = len(data) * 8
-        value = int.from_bytes(data, "big")
+    def decode_many_bits(self, value: int, nbits: int, pos: int = 0) -> list[tuple[str, Message]]:
         out: list[tuple[str, Message]] = []
-        pos = 0
         while True:
             rest = nbits - pos
             if rest < 8 and not value & ((1 << rest) - 1):
                 return out  # only zero padding is left
             key, message, pos = self._decode_one(value, nbits, pos)
             out.append((key, message))
+
+    def decode_many(self, data: bytes) -> list[tuple[str, Message]]:
+        if not isinstance(data, bytes | bytearray | memoryview):
+            raise DecodeError(f"{self.name}: {type(data).__name__} is not bytes")
+        data = bytes(data)
+        return self.decode_many_bits(int.from_bytes(data, "big"), len(data) * 8)
 
     def __repr__(self) -> str:
         return f"<MessageSet {self.name} ({len(self._by_key)} messages) from {self.source}>"
