@@ -10,9 +10,10 @@ from __future__ import annotations
 import os
 
 import pytest
+from hypothesis import HealthCheck, settings
+
 from d2caf_codecs.compact import MessageSet
 from d2caf_codecs.conformance import registered_message_sets
-from hypothesis import HealthCheck, settings
 
 settings.register_profile(
     "ci",

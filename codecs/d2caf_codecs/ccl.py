@@ -46,10 +46,9 @@ import math
 from functools import cache
 from typing import Any
 
-from d2caf_specs import spec_path
-
 from d2caf.errors import DecodeError, EncodeError
 from d2caf_codecs.compact import FieldCodec, MessageSet, load_message_set
+from d2caf_specs import spec_path
 
 __all__ = ["DepthCodec", "SalinityCodec", "ccl_message_set"]
 

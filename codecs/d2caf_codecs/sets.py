@@ -4,9 +4,8 @@ from __future__ import annotations
 
 from functools import cache
 
-from d2caf_specs import spec_path
-
 from d2caf_codecs.compact import MessageSet, load_message_set
+from d2caf_specs import spec_path
 
 __all__ = ["d2caf_message_set"]
 

@@ -11,6 +11,9 @@ from collections.abc import Iterator
 from typing import Any
 
 import pytest
+
+from d2caf.errors import DecodeError
+from d2caf.plugins import registry
 from d2caf_codecs.compact import FieldCodec, message_set_from_text
 from d2caf_codecs.conformance import (
     PROPERTIES,
@@ -19,9 +22,6 @@ from d2caf_codecs.conformance import (
     check_rejects_invalid,
     check_round_trip,
 )
-
-from d2caf.errors import DecodeError
-from d2caf.plugins import registry
 
 pytest_plugins = ["pytester"]
 

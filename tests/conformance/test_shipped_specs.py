@@ -9,6 +9,8 @@ must decode or raise ``DecodeError``, and those that decode must re-encode to th
 from __future__ import annotations
 
 import pytest
+
+from d2caf.plugins import registry
 from d2caf_codecs.compact import CompactMessage, MessageSet
 from d2caf_codecs.conformance import (
     PROPERTIES,
@@ -17,8 +19,6 @@ from d2caf_codecs.conformance import (
     property_test,
     registered_message_sets,
 )
-
-from d2caf.plugins import registry
 
 RANDOM_FRAME_COUNT = 100_000
 

@@ -12,11 +12,11 @@ from fractions import Fraction
 from typing import Any
 
 import pytest
-from d2caf_codecs.ccl import DepthCodec, SalinityCodec, ccl_message_set
-from d2caf_codecs.compact import CompactMessage, MessageSet, RealField
 
 from d2caf.errors import DecodeError, EncodeError
 from d2caf.plugins import registry
+from d2caf_codecs.ccl import DepthCodec, SalinityCodec, ccl_message_set
+from d2caf_codecs.compact import CompactMessage, MessageSet, RealField
 
 MODES = {
     "MDAT_EMPTY": 6,

@@ -10,10 +10,10 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from d2caf_codecs.sets import d2caf_message_set
 
 from d2caf.cli import main
 from d2caf.codec import CodecRegistry
+from d2caf_codecs.sets import d2caf_message_set
 
 SYNC = {"sender": 5, "capability_bits": 0b1010_0101, "squad_size": 4, "synchronising": True}
 

@@ -6,11 +6,11 @@ from collections.abc import Mapping
 from typing import Any
 
 import pytest
-from d2caf_codecs.compact import MessageSet, message_set_from_text
 
 from d2caf.codec import Codec, CodecRegistry, CodecSet, load_codec_set
 from d2caf.errors import DecodeError, PluginError
 from d2caf.plugins import PluginRegistry
+from d2caf_codecs.compact import MessageSet, message_set_from_text
 
 SPEC = """
 set: demo

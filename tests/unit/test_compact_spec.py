@@ -13,6 +13,11 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from d2caf.errors import DecodeError, EncodeError, SpecError
+from d2caf.plugins import PluginRegistry, registry
 from d2caf_codecs.compact import (
     CompactMessage,
     FieldCodec,
@@ -21,11 +26,6 @@ from d2caf_codecs.compact import (
     load_message_set,
     message_set_from_text,
 )
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
-
-from d2caf.errors import DecodeError, EncodeError, SpecError
-from d2caf.plugins import PluginRegistry, registry
 
 
 # -- helpers ------------------------------------------------------------------------------------

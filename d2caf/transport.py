@@ -1,0 +1,183 @@
+"""Transports: where frames go. The interface, and the in-memory transports of tests and the simulator.
+
+A :class:`Transport` carries whole frames of at most ``frame_bytes``. It never reads a clock:
+``now_s`` comes from the caller (the simulator's virtual clock, or the runtime's wall clock), so
+the same CommunicationsManager runs in both. Network transports (ZeroMQ) live in the shell,
+:mod:`d2caf.runtime.zmq_link`.
+
+In memory, transports of several instances share a :class:`MediumHub`. The hub hands every frame
+to a :class:`Medium` that decides who hears it and when: :class:`IdealMedium` delivers to everyone
+at once; the acoustic channel model of :mod:`d2caf_sitl.channel` (range, loss, delay, TDMA,
+collisions, blackouts) is another medium with the same three methods.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections import deque
+from dataclasses import dataclass
+from typing import Protocol
+
+from d2caf.errors import TransportError
+
+__all__ = [
+    "Delivery",
+    "IdealMedium",
+    "InMemoryTransport",
+    "Medium",
+    "MediumHub",
+    "Received",
+    "Transport",
+]
+
+
+@dataclass(frozen=True)
+class Received:
+    """A frame that arrived: its bytes, when (the end of reception) and, if known, who sent it."""
+
+    data: bytes
+    arrival_s: float
+    source: int | None = None
+    sent_s: float | None = None
+    """When the frame left its sender, where the medium knows it (simulated channels do)."""
+
+
+class Transport(ABC):
+    """Carries frames of at most ``frame_bytes``; sans clock (``now_s`` is always given)."""
+
+    name: str = "transport"
+    frame_bytes: int = 32
+
+    @abstractmethod
+    def send(self, data: bytes, now_s: float) -> None:
+        """Put one frame on the link (raises ``TransportError`` if it cannot)."""
+
+    @abstractmethod
+    def receive(self, now_s: float) -> list[Received]:
+        """Every frame that has arrived by ``now_s`` and was not returned before."""
+
+    def next_send_s(self, now_s: float) -> float:
+        """The earliest time this node may start a frame (TDMA slots); ``now_s`` if any time."""
+        return now_s
+
+    def in_blackout(self, now_s: float) -> bool:
+        """Whether the link is known to be dark now (nothing should be sent)."""
+        return False
+
+    def close(self) -> None:  # noqa: B027 - optional hook: in-memory transports hold nothing
+        """Release resources; safe to call twice."""
+
+
+@dataclass(frozen=True)
+class Delivery:
+    """What a medium hands over: a frame from ``source`` for ``destination``, final at ``arrival_s``."""
+
+    source: int
+    destination: int
+    data: bytes
+    sent_s: float
+    arrival_s: float
+
+
+class Medium(Protocol):
+    """Decides who hears a frame and when (the acoustic channel model is one)."""
+
+    def transmit(self, node: int, data: bytes, now_s: float) -> object: ...
+
+    def poll(self, now_s: float) -> list[Delivery]: ...
+
+    def next_transmit_s(self, node: int, now_s: float) -> float: ...
+
+
+class IdealMedium:
+    """Every frame reaches every other node at once: for tests of everything above the channel."""
+
+    def __init__(self) -> None:
+        self._nodes: set[int] = set()
+        self._pending: list[Delivery] = []
+
+    def add_node(self, node: int) -> None:
+        self._nodes.add(node)
+
+    def transmit(self, node: int, data: bytes, now_s: float) -> int:
+        self._nodes.add(node)
+        for other in sorted(self._nodes - {node}):
+            self._pending.append(Delivery(node, other, data, now_s, now_s))
+        return len(self._pending)
+
+    def poll(self, now_s: float) -> list[Delivery]:
+        ready = [d for d in self._pending if d.arrival_s <= now_s]
+        self._pending = [d for d in self._pending if d.arrival_s > now_s]
+        return ready
+
+    def next_transmit_s(self, node: int, now_s: float) -> float:
+        return now_s
+
+
+class MediumHub:
+    """Connects the in-memory transports of several nodes through one medium."""
+
+    def __init__(self, medium: Medium, frame_bytes: int = 32) -> None:
+        self.medium = medium
+        self.frame_bytes = frame_bytes
+        self._inboxes: dict[int, deque[Received]] = {}
+
+    def transport(self, node: int, name: str = "acoustic") -> InMemoryTransport:
+        """The transport of ``node`` (one per node)."""
+        if node in self._inboxes:
+            raise TransportError(f"{name}: node {node} has a transport on this hub already")
+        self._inboxes[node] = deque()
+        add_node = getattr(self.medium, "add_node", None)
+        if callable(add_node):
+            add_node(node)
+        return InMemoryTransport(self, node, name)
+
+    def transmit(self, node: int, data: bytes, now_s: float) -> None:
+        self.medium.transmit(node, data, now_s)
+
+    def collect(self, now_s: float) -> None:
+        """Move the deliveries that are final by ``now_s`` into the nodes' inboxes."""
+        for delivery in self.medium.poll(now_s):
+            inbox = self._inboxes.get(delivery.destination)
+            if inbox is not None:
+                inbox.append(
+                    Received(delivery.data, delivery.arrival_s, delivery.source, delivery.sent_s)
+                )
+
+    def take(self, node: int, now_s: float) -> list[Received]:
+        self.collect(now_s)
+        inbox = self._inboxes[node]
+        frames = list(inbox)
+        inbox.clear()
+        return frames
+
+
+class InMemoryTransport(Transport):
+    """One node's end of a :class:`MediumHub`."""
+
+    def __init__(self, hub: MediumHub, node: int, name: str = "acoustic") -> None:
+        self.hub = hub
+        self.node = node
+        self.name = name
+        self.frame_bytes = hub.frame_bytes
+        self._closed = False
+
+    def send(self, data: bytes, now_s: float) -> None:
+        if self._closed:
+            raise TransportError(f"{self.name}: node {self.node}: the transport is closed")
+        if len(data) > self.frame_bytes:
+            raise TransportError(
+                f"{self.name}: a frame of {len(data)} bytes exceeds the link's {self.frame_bytes}"
+            )
+        self.hub.transmit(self.node, data, now_s)
+
+    def receive(self, now_s: float) -> list[Received]:
+        if self._closed:
+            return []
+        return self.hub.take(self.node, now_s)
+
+    def next_send_s(self, now_s: float) -> float:
+        return self.hub.medium.next_transmit_s(self.node, now_s)
+
+    def close(self) -> None:
+        self._closed = True

@@ -1,0 +1,240 @@
+"""The channel broker: the acoustic channel model between instances in different processes.
+
+Each node connects a DEALER socket (:class:`d2caf.runtime.zmq_link.ZmqBrokerTransport`) to the
+broker's ROUTER. The broker feeds every frame to the same sans-I/O
+:class:`~d2caf_sitl.channel.AcousticChannel` the simulator uses and forwards each delivery to
+its receiver when the channel says it arrives, so a squad of processes hears the channel the
+simulator does. Channel time runs ``time_scale`` times faster than the wall clock (1 = real
+time). A frame sent outside the sender's TDMA slot is held until the slot opens.
+
+Run it as ``python -m d2caf_sitl.broker --bind tcp://127.0.0.1:5570 [--config CHANNEL.yaml]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import heapq
+import json
+import signal
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import yaml
+import zmq
+
+from d2caf.errors import ConfigError, D2cafError, TransportError
+from d2caf_sitl.channel import AcousticChannel, ChannelConfig, channel_config_from_mapping
+
+__all__ = ["ChannelBroker", "main"]
+
+
+class ChannelBroker:
+    """Routes frames between nodes through an acoustic channel model, in (scaled) real time."""
+
+    def __init__(
+        self,
+        bind: str,
+        channel: AcousticChannel,
+        *,
+        time_scale: float = 1.0,
+        clock: Callable[[], float] = time.monotonic,
+        context: zmq.Context[Any] | None = None,
+    ) -> None:
+        if time_scale <= 0:
+            raise ConfigError(f"time_scale: {time_scale} is not positive")
+        self.channel = channel
+        self.time_scale = time_scale
+        self._clock = clock
+        self._start = clock()
+        self._context = context or zmq.Context.instance()
+        try:
+            self._socket = self._context.socket(zmq.ROUTER)
+            self._socket.setsockopt(zmq.LINGER, 0)
+            self._socket.setsockopt(zmq.ROUTER_MANDATORY, 1)
+            self._socket.bind(bind)
+        except zmq.ZMQError as exc:
+            raise TransportError(f"broker: cannot bind {bind}: {exc}") from exc
+        self.endpoint = self._socket.getsockopt_string(zmq.LAST_ENDPOINT)
+        self._identities: dict[int, bytes] = {}
+        self._held: list[tuple[float, int, int, bytes]] = []  # (start_s, seq, node, data)
+        self._sequence = 0
+        self.forwarded = 0
+        self.refused = 0
+        self._stopping = False
+
+    def now_s(self) -> float:
+        """Channel time: seconds since the broker started, times the time scale."""
+        return (self._clock() - self._start) * self.time_scale
+
+    def stop(self) -> None:
+        self._stopping = True
+
+    def run(self, duration_s: float | None = None) -> None:
+        """Serve until :meth:`stop`, a signal, or ``duration_s`` of wall time."""
+        deadline = None if duration_s is None else self._clock() + duration_s
+        poller = zmq.Poller()
+        poller.register(self._socket, zmq.POLLIN)
+        while not self._stopping and (deadline is None or self._clock() < deadline):
+            timeout_ms = self._timeout_ms(deadline)
+            if poller.poll(timeout_ms):
+                self._drain()
+            self._release_held()
+            self._forward()
+        self._socket.close(linger=0)
+
+    def _timeout_ms(self, deadline: float | None) -> int:
+        now = self.now_s()
+        events = [t for t in (self.channel.next_event_s(),) if t is not None]
+        if self._held:
+            events.append(self._held[0][0])
+        wait_s = 0.05
+        if events:
+            wait_s = min(wait_s, max(0.0, (min(events) - now) / self.time_scale))
+        if deadline is not None:
+            wait_s = min(wait_s, max(0.0, deadline - self._clock()))
+        return max(0, int(wait_s * 1000))
+
+    def _drain(self) -> None:
+        while True:
+            try:
+                parts = self._socket.recv_multipart(flags=zmq.NOBLOCK)
+            except zmq.Again:
+                return
+            self._handle(parts)
+
+    def _handle(self, parts: Sequence[bytes]) -> None:
+        if len(parts) < 2:
+            return
+        identity, kind = parts[0], parts[1]
+        try:
+            if kind == b"hello" and len(parts) == 4:
+                node = int(parts[2])
+                self._identities[node] = identity
+                self._set_position(node, parts[3])
+                info = {"node": node, "time_scale": self.time_scale, "now_s": self.now_s()}
+                self._reply(identity, [b"welcome", json.dumps(info).encode()])
+            elif kind == b"position" and len(parts) == 3:
+                self._set_position(self._node_of(identity), parts[2])
+            elif kind == b"frame" and len(parts) == 3:
+                self._frame(self._node_of(identity), parts[2])
+            elif kind == b"bye":
+                self._identities = {n: i for n, i in self._identities.items() if i != identity}
+        except (ValueError, KeyError, D2cafError) as exc:
+            self.refused += 1
+            self._reply(identity, [b"refused", str(exc).encode()])
+
+    def _node_of(self, identity: bytes) -> int:
+        for node, known in self._identities.items():
+            if known == identity:
+                return node
+        raise KeyError("say hello first: this identity has no node id")
+
+    def _set_position(self, node: int, text: bytes) -> None:
+        position: Mapping[str, Any] = json.loads(text)
+        self.channel.set_position(
+            node,
+            float(position.get("east_m", 0.0)),
+            float(position.get("north_m", 0.0)),
+            float(position.get("depth_m", 0.0)),
+        )
+
+    def _frame(self, node: int, data: bytes) -> None:
+        self._transmit_or_hold(node, data, self.now_s())
+
+    def _transmit_or_hold(self, node: int, data: bytes, now: float) -> None:
+        """Transmit now if the channel lets the node (its slot, its last frame ended); else hold."""
+        start = self.channel.next_transmit_s(node, now)
+        if start <= now:
+            try:
+                self.channel.transmit(node, data, now)
+                return
+            except TransportError:
+                start = self.channel.next_transmit_s(node, now)
+                if start <= now:
+                    raise  # refused for a reason waiting will not cure (size, no position)
+        self._sequence += 1
+        heapq.heappush(self._held, (start, self._sequence, node, data))
+
+    def _release_held(self) -> None:
+        now = self.now_s()
+        while self._held and self._held[0][0] <= now:
+            _, _, node, data = heapq.heappop(self._held)
+            try:
+                self._transmit_or_hold(node, data, now)
+            except TransportError as exc:
+                self.refused += 1
+                identity = self._identities.get(node)
+                if identity is not None:
+                    self._reply(identity, [b"refused", str(exc).encode()])
+
+    def _forward(self) -> None:
+        for delivery in self.channel.poll(self.now_s()):
+            identity = self._identities.get(delivery.destination)
+            if identity is None:
+                continue  # nobody connected as that node (it left)
+            meta = {
+                "source": delivery.source,
+                "sent_s": delivery.sent_s,
+                "arrival_s": delivery.arrival_s,
+            }
+            if self._reply(identity, [b"delivery", delivery.data, json.dumps(meta).encode()]):
+                self.forwarded += 1
+
+    def _reply(self, identity: bytes, parts: list[bytes]) -> bool:
+        try:
+            self._socket.send_multipart([identity, *parts], flags=zmq.NOBLOCK)
+        except zmq.ZMQError:
+            return False  # the node went away; the channel lost the frame for it
+        return True
+
+
+def load_channel_config(path: str | None) -> ChannelConfig:
+    if path is None:
+        return ChannelConfig()
+    try:
+        document = yaml.safe_load(Path(path).read_text(encoding="utf-8")) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f"{path}: cannot read the channel configuration: {exc}") from None
+    if not isinstance(document, Mapping):
+        raise ConfigError(f"{path}: the channel configuration must be a mapping")
+    return channel_config_from_mapping(document, where=path)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m d2caf_sitl.broker",
+        description="Acoustic channel broker: routes frames between d2caf processes through the model.",
+    )
+    parser.add_argument("--bind", default="tcp://127.0.0.1:5570", help="ROUTER endpoint")
+    parser.add_argument("--config", help="channel configuration (YAML)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--time-scale", type=float, default=1.0, help="channel seconds per wall second"
+    )
+    parser.add_argument("--duration", type=float, help="stop after this many wall seconds")
+    args = parser.parse_args(argv)
+    try:
+        channel = AcousticChannel(load_channel_config(args.config), seed=args.seed)
+        broker = ChannelBroker(args.bind, channel, time_scale=args.time_scale)
+    except D2cafError as exc:
+        print(f"broker: error: {exc}", file=sys.stderr)
+        return 1
+    signal.signal(signal.SIGTERM, lambda *_: broker.stop())
+    signal.signal(signal.SIGINT, lambda *_: broker.stop())
+    print(f"broker: listening on {broker.endpoint}", flush=True)
+    broker.run(args.duration)
+    total = channel.stats().total
+    lost = ", ".join(f"{cause} {count}" for cause, count in total.lost.items() if count)
+    print(
+        f"broker: {total.sent} frame receptions, {total.delivered} delivered, lost: {lost or 'none'};"
+        f" forwarded {broker.forwarded}, refused {broker.refused}",
+        flush=True,
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
