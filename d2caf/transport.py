@@ -179,5 +179,10 @@ class InMemoryTransport(Transport):
     def next_send_s(self, now_s: float) -> float:
         return self.hub.medium.next_transmit_s(self.node, now_s)
 
+    def in_blackout(self, now_s: float) -> bool:
+        # scheduled blackouts are known in advance; a medium that has them says so
+        known = getattr(self.hub.medium, "in_blackout", None)
+        return bool(known(self.node, now_s)) if callable(known) else False
+
     def close(self) -> None:
         self._closed = True
