@@ -7,6 +7,7 @@ Every error d2caf raises on purpose is a :class:`D2cafError`. Errors from driver
 
     D2cafError
     ├── ConfigError        a configuration file or value is wrong (names its key path)
+    ├── UsageError         an API was called with an argument it cannot take (also a ValueError)
     ├── PluginError        a plugin key is unknown, or a plugin is malformed
     ├── SpecError          a message spec is invalid or cannot fit its size (names file and field)
     ├── CodecError
@@ -30,6 +31,7 @@ __all__ = [
     "PluginError",
     "SpecError",
     "TransportError",
+    "UsageError",
 ]
 
 
@@ -39,6 +41,10 @@ class D2cafError(Exception):
 
 class ConfigError(D2cafError):
     """A configuration value is wrong; the message starts with its key path."""
+
+
+class UsageError(D2cafError, ValueError):
+    """A function was called with an argument it cannot take (a programming error)."""
 
 
 class PluginError(D2cafError):

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field, fields
 from types import MappingProxyType
 from typing import Any, Literal
 
-from d2caf.errors import ConfigError
+from d2caf.errors import ConfigError, UsageError
 
 __all__ = [
     "BROADCAST",
@@ -244,7 +244,7 @@ class _Entry:
 
 def _check_time(now_s: float) -> None:
     if not _is_real(now_s) or not math.isfinite(now_s):
-        raise ValueError(f"now_s must be a finite number of seconds, got {now_s!r}")
+        raise UsageError(f"now_s must be a finite number of seconds, got {now_s!r}")
 
 
 class OutgoingQueues:
@@ -321,11 +321,11 @@ class OutgoingQueues:
         once; either way the dropped message is logged as ``QUEUE_FULL``.
         """
         if not isinstance(key, str) or not key:
-            raise ValueError(f"key must be a message key, got {key!r}")
+            raise UsageError(f"key must be a message key, got {key!r}")
         if not isinstance(size_bits, int) or isinstance(size_bits, bool) or size_bits < 1:
-            raise ValueError(f"{key}: size_bits must be an integer >= 1, got {size_bits!r}")
+            raise UsageError(f"{key}: size_bits must be an integer >= 1, got {size_bits!r}")
         if not isinstance(destination, int) or isinstance(destination, bool) or destination < 0:
-            raise ValueError(f"{key}: destination must be an instance id >= 0, got {destination!r}")
+            raise UsageError(f"{key}: destination must be an instance id >= 0, got {destination!r}")
         _check_time(now_s)
         self._expire(now_s)
         policy = self.policy(key)
@@ -370,9 +370,9 @@ class OutgoingQueues:
         """
         _check_time(now_s)
         if not isinstance(capacity_bits, int) or isinstance(capacity_bits, bool):
-            raise ValueError(f"capacity_bits must be an integer, got {capacity_bits!r}")
+            raise UsageError(f"capacity_bits must be an integer, got {capacity_bits!r}")
         if capacity_bits < 0:
-            raise ValueError(f"capacity_bits must be >= 0, got {capacity_bits!r}")
+            raise UsageError(f"capacity_bits must be >= 0, got {capacity_bits!r}")
         self._expire(now_s)
         dropped = tuple(self._unreported)
         self._unreported.clear()
