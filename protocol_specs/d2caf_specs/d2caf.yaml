@@ -71,6 +71,7 @@ messages:
       - {name: vehicle, kind: uint, max: 63}
       - {name: progress_pct, kind: real, min: 0, max: 100, resolution: 4}
       - {name: remaining_s, kind: real, min: 0, max: 15300, resolution: 60, optional: true, clamp: true, description: expected time to finish}
+      - {name: epoch, kind: uint, max: 15, description: "how many times the task was reopened (mod 16): orders updates so that merging them commutes"}
 
   - name: Sync
     id: 4
