@@ -194,6 +194,16 @@ def cmd_decode(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_run(args: argparse.Namespace) -> int:
+    from d2caf.app import Application
+    from d2caf.config import load_config
+    from d2caf.runtime.runner import run
+
+    app = Application.build(load_config(args.config))
+    run(app, duration_s=args.duration)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="d2caf", description="Collaborative autonomy for unmanned maritime squads."
@@ -230,6 +240,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--frames", type=int, default=10_000, help="random frames decoded per message"
     )
     check.set_defaults(handler=cmd_spec_check)
+
+    run = commands.add_parser("run", help="run one instance in real time from its configuration")
+    run.add_argument("config", help="the instance configuration (YAML)")
+    run.add_argument("--duration", type=float, help="stop after this many seconds")
+    run.set_defaults(handler=cmd_run)
 
     encode = with_spec(commands.add_parser("encode", help="JSON -> hex"))
     encode.add_argument("message")

@@ -89,8 +89,8 @@ class LinkStats:
 class StepReport:
     """What one :meth:`CommunicationsManager.step` did."""
 
-    received: list[tuple[str, str, Message]] = field(default_factory=list)
-    """``(stream, key, message)`` delivered to subscribers."""
+    received: list[tuple[str, int, str, Message]] = field(default_factory=list)
+    """``(stream, source instance, key, message)`` delivered to subscribers."""
     refused: list[tuple[str, str]] = field(default_factory=list)
     """``(stream, reason text)`` of frames refused."""
     sent: list[tuple[str, int, int]] = field(default_factory=list)
@@ -240,7 +240,7 @@ class CommunicationsManager:
                 continue
             for key, message in parsed.messages:
                 stats.messages_received += 1
-                report.received.append((stream.name, key, message))
+                report.received.append((stream.name, header.source, key, message))
                 try:
                     self.registry.publish(key, message)
                 except ExceptionGroup as group:

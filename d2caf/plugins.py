@@ -91,8 +91,21 @@ GROUPS: dict[str, PluginGroup] = {
         ),
         PluginGroup("adapters", _check_callable, {}, "vehicle adapters"),
         PluginGroup("allocators", _check_callable, {}, "task allocators"),
-        PluginGroup("transports", _check_callable, {}, "link transports"),
-        PluginGroup("tasks", _check_callable, {}, "task dictionaries"),
+        PluginGroup(
+            "transports",
+            _check_callable,
+            {
+                "broker": "d2caf.runtime.zmq_link:broker_transport",
+                "zmq": "d2caf.runtime.zmq_link:pubsub_transport",
+            },
+            "link transports: a callable (params, *, node, name) -> Transport",
+        ),
+        PluginGroup(
+            "tasks",
+            _check_has("to_message", "from_message"),
+            {"mcm": "d2caf.mcm:MCM_TASKS"},
+            "task dictionaries: a TaskDictionary",
+        ),
     )
 }
 

@@ -22,15 +22,21 @@ from __future__ import annotations
 
 import contextlib
 import json
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import zmq
 
-from d2caf.errors import TransportError
+from d2caf.errors import ConfigError, TransportError
 from d2caf.transport import Received, Transport
 
-__all__ = ["BROKER_TOPIC", "ZmqBrokerTransport", "ZmqPubSubTransport"]
+__all__ = [
+    "BROKER_TOPIC",
+    "ZmqBrokerTransport",
+    "ZmqPubSubTransport",
+    "broker_transport",
+    "pubsub_transport",
+]
 
 BROKER_TOPIC = b"d2caf"
 
@@ -204,3 +210,50 @@ class ZmqBrokerTransport(Transport):
                 self._socket.send_multipart([b"bye"], flags=zmq.NOBLOCK)
             self._closed = True
             self._socket.close(linger=0)
+
+
+def _params(
+    params: Mapping[str, Any],
+    name: str,
+    known: dict[str, type | tuple[type, ...]],
+    required: Sequence[str],
+) -> dict[str, Any]:
+    where = f"streams.{name}.transport"
+    unknown = [key for key in params if key not in known]
+    if unknown:
+        raise ConfigError(f"{where}.{unknown[0]}: unknown key; known: {', '.join(sorted(known))}")
+    for key in required:
+        if key not in params:
+            raise ConfigError(f"{where}.{key}: missing")
+    for key, kinds in known.items():
+        if key in params and not isinstance(params[key], kinds):
+            raise ConfigError(f"{where}.{key}: {params[key]!r} has the wrong type")
+    return dict(params)
+
+
+def broker_transport(params: Mapping[str, Any], *, node: int, name: str) -> ZmqBrokerTransport:
+    """The ``broker`` transport plugin: ``{endpoint, position: [east, north, depth], frame_bytes}``."""
+    checked = _params(
+        params, name, {"endpoint": str, "position": list, "frame_bytes": int}, ["endpoint"]
+    )
+    position = checked.get("position", [0.0, 0.0, 0.0])
+    if len(position) not in (2, 3) or not all(isinstance(v, int | float) for v in position):
+        raise ConfigError(f"streams.{name}.transport.position: expected [east_m, north_m, depth_m]")
+    return ZmqBrokerTransport(
+        checked["endpoint"],
+        node,
+        position=[float(v) for v in position],
+        name=name,
+        frame_bytes=checked.get("frame_bytes", 32),
+    )
+
+
+def pubsub_transport(params: Mapping[str, Any], *, node: int, name: str) -> ZmqPubSubTransport:
+    """The ``zmq`` transport plugin (an IP link): ``{bind, peers: [endpoints], frame_bytes}``."""
+    checked = _params(params, name, {"bind": str, "peers": list, "frame_bytes": int}, ["bind"])
+    peers = checked.get("peers", [])
+    if not all(isinstance(peer, str) for peer in peers):
+        raise ConfigError(f"streams.{name}.transport.peers: expected a list of endpoints")
+    return ZmqPubSubTransport(
+        checked["bind"], peers, name=name, frame_bytes=checked.get("frame_bytes", 1024)
+    )

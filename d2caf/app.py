@@ -1,0 +1,306 @@
+"""The Application: one d2caf instance composed from its configuration (paper Fig. 2).
+
+:meth:`Application.build` turns an :class:`~d2caf.config.InstanceConfig` into the running parts:
+the codec registry, the world model and its store, the CommunicationsManager with one data stream
+per configured stream, the TaskManager with the task dictionary, the CollaboratorManager and the
+coalition protocol. :meth:`Application.step` is the functional core's one entry point: given the
+time, it receives and merges what arrived (recording every change in the world model before it is
+acted upon or rebroadcast), runs the coalition protocol and sends what the links allow. The
+asyncio shell (:mod:`d2caf.runtime.runner`) and the simulator call the same ``step``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from d2caf.coalition import Coalition
+from d2caf.codec import CodecRegistry, load_codec_set
+from d2caf.collaborators import CollaboratorChange, CollaboratorManager
+from d2caf.comms import CommunicationsManager, DataStream, StepReport
+from d2caf.config import InstanceConfig, StreamConfig
+from d2caf.errors import ConfigError, D2cafError, PluginError
+from d2caf.link.frames import FrameCodec, FrameConfig
+from d2caf.link.queue import OutgoingQueues, QueuePolicy
+from d2caf.plugins import PluginRegistry
+from d2caf.plugins import registry as default_plugins
+from d2caf.tasks import Area, Task, TaskId, TaskManager, Transition
+from d2caf.transport import Transport
+from d2caf.world import Event, MemoryStore, SQLiteStore, Store, WorldModel
+
+__all__ = ["AppReport", "Application"]
+
+_COUNTER_RESERVE = 64
+"""Frame counters are persisted in blocks: a restart skips at most this many, never reuses one."""
+
+
+@dataclass
+class AppReport:
+    """What one step did: the link report, and the world-model sequence numbers recorded."""
+
+    link: StepReport
+    recorded: list[int] = field(default_factory=list)
+    errors: list[str] = field(default_factory=list)
+
+
+class Application:
+    """One instance: managers, world model, links. Build it with :meth:`build`."""
+
+    def __init__(
+        self,
+        config: InstanceConfig,
+        *,
+        registry: CodecRegistry,
+        comms: CommunicationsManager,
+        world: WorldModel,
+        tasks: TaskManager | None,
+        collaborators: CollaboratorManager,
+        coalition: Coalition,
+    ) -> None:
+        self.config = config
+        self.id = config.id
+        self.registry = registry
+        self.comms = comms
+        self.world = world
+        self.tasks = tasks
+        self.collaborators = collaborators
+        self.coalition = coalition
+        self._closed = False
+
+    # -- composition ------------------------------------------------------------------------------
+    @classmethod
+    def build(
+        cls,
+        config: InstanceConfig,
+        *,
+        plugins: PluginRegistry = default_plugins,
+        transports: Mapping[str, Transport] | None = None,
+        store: Store | None = None,
+    ) -> Application:
+        """Compose an instance. ``transports`` replaces configured ones by stream name (the
+        simulator passes its in-memory transports); ``store`` replaces the configured store."""
+        registry = CodecRegistry()
+        for name in config.message_sets:
+            registry.register_set(load_codec_set(name, plugins))
+        if store is None:
+            if config.world.store == "sqlite":
+                if config.world.path is None:
+                    raise ConfigError(f"{config.source}: world.path: missing")
+                config.world.path.parent.mkdir(parents=True, exist_ok=True)
+                store = SQLiteStore(config.world.path)
+            else:
+                store = MemoryStore()
+        world = WorldModel(store)
+        comms = CommunicationsManager(registry, config.id)
+        built: list[Transport] = []
+        try:
+            for stream_config in config.streams:
+                transport = (transports or {}).get(stream_config.name)
+                if transport is None:
+                    transport = _transport(stream_config, config, plugins)
+                    built.append(transport)
+                comms.add_stream(_stream(stream_config, transport, registry, world, config.id))
+        except D2cafError:
+            for transport in built:
+                transport.close()
+            world.close()
+            raise
+        dictionary = (
+            plugins.load("tasks", config.task_dictionary) if config.task_dictionary else None
+        )
+        tasks = TaskManager(dictionary, config.id) if dictionary is not None else None
+        collaborators = CollaboratorManager(
+            config.id,
+            stale_after_s=config.collaborators.stale_after_s,
+            lost_after_s=config.collaborators.lost_after_s,
+        )
+        coalition = Coalition(
+            config.id,
+            0,
+            sync_period_s=config.coalition.sync_period_s,
+            consensus_window_s=config.coalition.consensus_window_s,
+            member_timeout_s=config.coalition.member_timeout_s,
+            max_sync_s=config.coalition.max_sync_s,
+        )
+        app = cls(
+            config,
+            registry=registry,
+            comms=comms,
+            world=world,
+            tasks=tasks,
+            collaborators=collaborators,
+            coalition=coalition,
+        )
+        app._restore()
+        return app
+
+    def _restore(self) -> None:
+        """A reopened store: take back the tasks and collaborators it holds."""
+        if self.tasks is not None:
+            self.tasks.restore(state for state in self.world.tasks().values())
+        self.collaborators.restore(self.world.collaborators().values())
+
+    # -- the step ------------------------------------------------------------------------------------
+    def step(self, now_s: float) -> AppReport:
+        """Receive and merge, record, run the coalition protocol, send what the links allow."""
+        link = self.comms.step(now_s)
+        report = AppReport(link)
+        events: list[Event] = []
+        for _stream, source, key, message in link.received:
+            try:
+                events.extend(self._merge(source, key, message, now_s))
+            except D2cafError as exc:  # one bad message must not stop the others
+                report.errors.append(f"{key} from {source}: {exc}")
+        events.extend(self._collaborator_events(self.collaborators.step(now_s)))
+        if events:
+            report.recorded = self.world.record(events)
+        for sync in self.coalition.step(now_s):
+            self._send("d2caf.Sync", sync, now_s, report)
+        return report
+
+    def _merge(
+        self, source: int, key: str, message: Mapping[str, Any], now_s: float
+    ) -> list[Event]:
+        events = self._collaborator_events(self.collaborators.heard(source, key, message, now_s))
+        self.coalition.on_heard(source, now_s)
+        if key == "d2caf.Sync":
+            self.coalition.on_sync(message, now_s)
+        elif self.tasks is not None and key in ("d2caf.Task", "d2caf.TaskUpdate"):
+            merge = self.tasks.merge_task if key == "d2caf.Task" else self.tasks.merge_update
+            change = merge(message, source=source, now_s=now_s)
+            if change is not None:
+                events.append(
+                    self._task_event(change.task, now_s, source, f"heard {key} from {source}")
+                )
+        return events
+
+    def _collaborator_events(self, changes: list[CollaboratorChange]) -> list[Event]:
+        # the data is the collaborator's whole state, what CollaboratorManager.restore takes back
+        return [
+            Event(change.time_s, "collaborator", change.subject, change.state, None, change.cause)
+            for change in changes
+        ]
+
+    def _task_event(self, task: Task, now_s: float, source: int | None, cause: str) -> Event:
+        return Event(now_s, "task", f"task:{task.id}", task.as_dict(), source, cause)
+
+    def _send(self, key: str, message: Mapping[str, Any], now_s: float, report: AppReport) -> None:
+        try:
+            self.comms.send(key, message, now_s=now_s)
+        except D2cafError as exc:
+            report.errors.append(f"send {key}: {exc}")
+
+    # -- operator actions ------------------------------------------------------------------------
+    def inject_task(
+        self,
+        task_type: str,
+        east_m: float,
+        north_m: float,
+        *,
+        now_s: float,
+        priority: int = 3,
+        area: Area | None = None,
+        parameter: int | None = None,
+    ) -> Task:
+        """A new task created here (an operator's, or this vehicle's): recorded, then sent."""
+        transition = self._task_manager().create(
+            task_type,
+            east_m,
+            north_m,
+            now_s=now_s,
+            priority=priority,
+            area=area,
+            parameter=parameter,
+        )
+        return self._commit(transition, now_s, "created here")
+
+    def cancel_task(self, task_id: TaskId, *, now_s: float) -> Task:
+        """An operator's cancel: recorded, then announced."""
+        transition = self._task_manager().cancel(task_id, vehicle=self.id, now_s=now_s)
+        return self._commit(transition, now_s, "cancelled here")
+
+    def _task_manager(self) -> TaskManager:
+        if self.tasks is None:
+            raise ConfigError(f"{self.config.source}: task_dictionary: missing (no tasks here)")
+        return self.tasks
+
+    def _commit(self, transition: Transition, now_s: float, cause: str) -> Task:
+        # the world model first: a change is durable before it goes on the air
+        self.world.record([self._task_event(transition.task, now_s, self.id, cause)])
+        self.comms.send(transition.key, transition.message, now_s=now_s)
+        return transition.task
+
+    # -- lifecycle ------------------------------------------------------------------------------
+    def next_wakeup_s(self, now_s: float) -> float:
+        return min(self.comms.next_wakeup_s(now_s), self.coalition.next_event_s(), now_s + 1.0)
+
+    def close(self) -> None:
+        """Persist frame counters, close transports and the store; safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        for stream in self.comms.streams().values():
+            self.world.meta_set(_counter_key(stream.name), stream.frames.next_counter)
+            self.world.meta_set(_replay_key(stream.name), stream.frames.replay_state())
+            stream.transport.close()
+        self.world.close()
+
+
+def _counter_key(stream: str) -> str:
+    return f"frames.{stream}.next_counter"
+
+
+def _replay_key(stream: str) -> str:
+    return f"frames.{stream}.replay"
+
+
+def _transport(stream: StreamConfig, config: InstanceConfig, plugins: PluginRegistry) -> Transport:
+    factory = plugins.load("transports", stream.transport.kind)
+    transport = factory(stream.transport.params, node=config.id, name=stream.name)
+    if not isinstance(transport, Transport):
+        raise PluginError(f"transports plugin {stream.transport.kind!r} did not give a Transport")
+    return transport
+
+
+class _CountingFrames(FrameCodec):
+    """A FrameCodec that reserves its counters in the world model before using them."""
+
+    def __init__(self, world: WorldModel, stream: str, *args: Any, **kwargs: Any) -> None:
+        self._world = world
+        self._stream = stream
+        super().__init__(*args, **kwargs)
+        self._reserved = self.next_counter
+
+    def build(self, *args: Any, **kwargs: Any) -> Any:
+        if self.next_counter >= self._reserved:
+            # committed before the frame exists: a restart never reuses a counter
+            self._reserved = self.next_counter + _COUNTER_RESERVE
+            self._world.meta_set(_counter_key(self._stream), self._reserved)
+        return super().build(*args, **kwargs)
+
+
+def _stream(
+    stream: StreamConfig,
+    transport: Transport,
+    registry: CodecRegistry,
+    world: WorldModel,
+    local_id: int,
+) -> DataStream:
+    codec_set = registry.find_set(stream.message_set)
+    frame_config = FrameConfig(**stream.frame)
+    first = int(world.meta_get(_counter_key(stream.name), 0))
+    frames = _CountingFrames(
+        world, stream.name, codec_set, frame_config, local_id=local_id, first_counter=first
+    )
+    replay = world.meta_get(_replay_key(stream.name))
+    if isinstance(replay, Mapping):
+        frames.resume({int(k): int(v) for k, v in replay.items()})
+    policies = {key: QueuePolicy(**policy) for key, policy in stream.queues.items()}
+    return DataStream(
+        stream.name,
+        transport,
+        frames,
+        OutgoingQueues(policies),
+        min_frame_interval_s=stream.min_frame_interval_s,
+    )

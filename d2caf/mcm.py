@@ -1,0 +1,74 @@
+"""The mine countermeasures (MCM) task dictionary, the first ``d2caf.tasks`` plugin (paper IV.A).
+
+A survey vehicle (long-range SAS) sweeps an area and creates a ``reacquire`` task per contact;
+a reacquisition vehicle (short-range sonar or camera) inspects the contact and classifies it: a
+mine-like contact spawns ``identify``; a contact identified as a mine spawns ``neutralize`` when
+some vehicle of the squad can neutralize. The contact id travels as the parameter of the
+point tasks, so the chain reacquire -> identify -> neutralize stays attached to its contact.
+
+==========  ========  ==============  ==========  ====================  ==================================
+type        code      capability bit  geometry    parameter             spawns on success
+==========  ========  ==============  ==========  ====================  ==================================
+survey      0         0               area        lane spacing, m       reacquire, per ``contact``
+reacquire   1         1               point       contact id            identify, if ``mine_like``
+identify    2         2               point       contact id            neutralize, if ``mine`` and capable
+neutralize  3         3               point       contact id            nothing
+==========  ========  ==============  ==========  ====================  ==================================
+"""
+
+from __future__ import annotations
+
+from d2caf.tasks import Geometry, Spawn, TaskDictionary, TaskType
+
+__all__ = ["CONTACT", "MCM_TASKS", "MINE", "MINE_LIKE"]
+
+CONTACT = "contact"
+"""Outcome of a survey (reported once per contact found): spawns a reacquire."""
+MINE_LIKE = "mine_like"
+"""Outcome of a reacquire whose contact was classified mine-like: spawns an identify."""
+MINE = "mine"
+"""Outcome of an identify that confirmed a mine: spawns a neutralize (if a vehicle can)."""
+
+MCM_TASKS = TaskDictionary(
+    "mcm",
+    [
+        TaskType(
+            "survey",
+            code=0,
+            capability_bit=0,
+            geometry=Geometry.AREA,
+            parameter="lane spacing",
+            parameter_unit="m",
+            spawns=(Spawn("reacquire", when=CONTACT),),
+            description="sweep an area in straight lawnmower legs with a long-range sonar",
+        ),
+        TaskType(
+            "reacquire",
+            code=1,
+            capability_bit=1,
+            geometry=Geometry.POINT,
+            parameter="contact id",
+            spawns=(Spawn("identify", when=MINE_LIKE),),
+            description="go to a contact, inspect it with a short-range sensor, classify it",
+        ),
+        TaskType(
+            "identify",
+            code=2,
+            capability_bit=2,
+            geometry=Geometry.POINT,
+            parameter="contact id",
+            spawns=(Spawn("neutralize", when=MINE, needs_capable_vehicle=True),),
+            description="identify a mine-like contact (optical or acoustic camera)",
+        ),
+        TaskType(
+            "neutralize",
+            code=3,
+            capability_bit=3,
+            geometry=Geometry.POINT,
+            parameter="contact id",
+            description="neutralize an identified mine",
+        ),
+    ],
+    description="naval mine countermeasures: survey, reacquire, identify, neutralize",
+)
+"""The MCM task dictionary (plugin key ``mcm`` of the ``tasks`` group)."""

@@ -1,0 +1,89 @@
+"""The asyncio shell that runs one instance in real time: ``d2caf run CONFIG``.
+
+It owns the wall clock and the signals: it calls :meth:`Application.step` with the time, sleeps
+until there is more to do, logs what happened as JSON lines, and on SIGINT or SIGTERM closes the
+instance cleanly (frame counters persisted, store flushed, transports closed).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import signal
+import sys
+import time
+from collections.abc import Callable
+from typing import Any, TextIO
+
+from d2caf.app import Application
+
+__all__ = ["JsonLog", "run", "run_instance"]
+
+_POLL_S = 0.02  # how often the shell looks at its sockets when nothing is scheduled sooner
+
+
+class JsonLog:
+    """Structured log: one JSON object per line (``t``, ``event``, fields)."""
+
+    def __init__(self, stream: TextIO | None = None, *, clock: Callable[[], float] = time.time):
+        self._stream = stream or sys.stderr
+        self._clock = clock
+
+    def __call__(self, event: str, **fields: Any) -> None:
+        record = {"t": round(self._clock(), 6), "event": event, **fields}
+        self._stream.write(json.dumps(record, default=str) + "\n")
+        self._stream.flush()
+
+
+async def run_instance(
+    app: Application,
+    *,
+    stop: asyncio.Event,
+    log: JsonLog,
+    clock: Callable[[], float] = time.time,
+    duration_s: float | None = None,
+) -> None:
+    """Step the instance until ``stop`` is set (or ``duration_s`` passed); then close it."""
+    started = clock()
+    log(
+        "started",
+        instance=app.id,
+        name=app.config.name,
+        topside=app.config.topside,
+        streams=list(app.comms.streams()),
+    )
+    try:
+        while not stop.is_set():
+            now = clock()
+            if duration_s is not None and now - started >= duration_s:
+                break
+            report = app.step(now)
+            for seq in report.recorded:
+                log("recorded", seq=seq)
+            for stream, counter, nbytes in report.link.sent:
+                log("frame_sent", stream=stream, counter=counter, bytes=nbytes)
+            for stream, reason in report.link.refused:
+                log("frame_refused", stream=stream, reason=reason)
+            for error in report.errors:
+                log("error", detail=error)
+            wait_s = min(_POLL_S, max(0.0, app.next_wakeup_s(now) - clock()))
+            with contextlib.suppress(TimeoutError):  # the usual case: time to step again
+                await asyncio.wait_for(stop.wait(), timeout=wait_s)
+    finally:
+        app.close()
+        log("stopped", instance=app.id)
+
+
+def run(app: Application, *, log: JsonLog | None = None, duration_s: float | None = None) -> None:
+    """Run an instance until SIGINT/SIGTERM (or ``duration_s``), in a fresh event loop."""
+    log = log or JsonLog()
+
+    async def main() -> None:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(signum, stop.set)
+        await run_instance(app, stop=stop, log=log, duration_s=duration_s)
+
+    asyncio.run(main())
