@@ -11,15 +11,18 @@ asyncio shell (:mod:`d2caf.runtime.runner`) and the simulator call the same ``st
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import contextlib
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from d2caf.adapter import VehicleAdapter
+from d2caf.agent import Agent
 from d2caf.coalition import Coalition
 from d2caf.codec import CodecRegistry, load_codec_set
 from d2caf.collaborators import CollaboratorChange, CollaboratorManager
 from d2caf.comms import CommunicationsManager, DataStream, StepReport
-from d2caf.config import InstanceConfig, StreamConfig
+from d2caf.config import AgentConfig, InstanceConfig, StreamConfig
 from d2caf.errors import ConfigError, D2cafError, PluginError
 from d2caf.link.frames import FrameCodec, FrameConfig
 from d2caf.link.queue import OutgoingQueues, QueuePolicy
@@ -57,6 +60,7 @@ class Application:
         tasks: TaskManager | None,
         collaborators: CollaboratorManager,
         coalition: Coalition,
+        agents: Sequence[Agent] = (),
     ) -> None:
         self.config = config
         self.id = config.id
@@ -66,6 +70,7 @@ class Application:
         self.tasks = tasks
         self.collaborators = collaborators
         self.coalition = coalition
+        self.agents = list(agents)
         self._closed = False
 
     # -- composition ------------------------------------------------------------------------------
@@ -123,6 +128,7 @@ class Application:
             member_timeout_s=config.coalition.member_timeout_s,
             max_sync_s=config.coalition.max_sync_s,
         )
+        agents = [_agent(agent, dictionary, config, plugins) for agent in config.agents]
         app = cls(
             config,
             registry=registry,
@@ -131,6 +137,7 @@ class Application:
             tasks=tasks,
             collaborators=collaborators,
             coalition=coalition,
+            agents=agents,
         )
         app._restore()
         return app
@@ -153,11 +160,36 @@ class Application:
             except D2cafError as exc:  # one bad message must not stop the others
                 report.errors.append(f"{key} from {source}: {exc}")
         events.extend(self._collaborator_events(self.collaborators.step(now_s)))
+        outgoing: list[tuple[str, dict[str, Any]]] = []
+        for agent in self.agents:
+            self.coalition.set_capabilities(agent.capability_bits(now_s))
+            done = agent.step(now_s, self.tasks, self.coalition.squad_size)
+            report.errors.extend(done.errors)
+            for transition in done.transitions:
+                events.append(self._task_event(transition.task, now_s, self.id, agent.name))
+                outgoing.append((transition.key, transition.message))
+            outgoing.extend(done.messages)
         if events:
-            report.recorded = self.world.record(events)
+            report.recorded = self.world.record(events)  # durable before anything is sent
+        for key, message in outgoing:
+            self._send(key, message, now_s, report)
         for sync in self.coalition.step(now_s):
             self._send("d2caf.Sync", sync, now_s, report)
         return report
+
+    def execute(self, agent_name: str, task_id: TaskId, *, now_s: float) -> Task:
+        """An allocator's decision: the agent claims and starts the task (recorded, then sent)."""
+        agent = next((a for a in self.agents if a.name == agent_name), None)
+        if agent is None:
+            known = ", ".join(a.name for a in self.agents) or "none"
+            raise ConfigError(f"{self.config.source}: no agent {agent_name!r}; agents: {known}")
+        transitions = agent.execute(task_id, self._task_manager(), now_s)
+        self.world.record(
+            [self._task_event(t.task, now_s, self.id, agent.name) for t in transitions]
+        )
+        for transition in transitions:
+            self.comms.send(transition.key, transition.message, now_s=now_s)
+        return transitions[-1].task
 
     def _merge(
         self, source: int, key: str, message: Mapping[str, Any], now_s: float
@@ -235,16 +267,34 @@ class Application:
     def next_wakeup_s(self, now_s: float) -> float:
         return min(self.comms.next_wakeup_s(now_s), self.coalition.next_event_s(), now_s + 1.0)
 
-    def close(self) -> None:
-        """Persist frame counters, close transports and the store; safe to call twice."""
+    def close(self, now_s: float | None = None) -> None:
+        """Tell the vehicles, persist frame counters, close transports and the store; safe twice."""
         if self._closed:
             return
         self._closed = True
+        for agent in self.agents:
+            # a vehicle that cannot be told must not keep the store open
+            with contextlib.suppress(D2cafError):
+                agent.close(now_s)
         for stream in self.comms.streams().values():
             self.world.meta_set(_counter_key(stream.name), stream.frames.next_counter)
             self.world.meta_set(_replay_key(stream.name), stream.frames.replay_state())
             stream.transport.close()
         self.world.close()
+
+
+def _agent(
+    agent: AgentConfig, dictionary: Any, config: InstanceConfig, plugins: PluginRegistry
+) -> Agent:
+    if dictionary is None:
+        raise ConfigError(f"{config.source}: task_dictionary: an instance with agents needs one")
+    factory = plugins.load("adapters", agent.adapter.kind)
+    adapter = factory(agent.adapter.params, vehicle_id=agent.vehicle_id, name=agent.name)
+    if not isinstance(adapter, VehicleAdapter):
+        raise PluginError(f"adapters plugin {agent.adapter.kind!r} did not give a VehicleAdapter")
+    return Agent(
+        agent.name, agent.vehicle_id, adapter, dictionary, status_period_s=config.status_period_s
+    )
 
 
 def _counter_key(stream: str) -> str:

@@ -71,7 +71,7 @@ async def run_instance(
             with contextlib.suppress(TimeoutError):  # the usual case: time to step again
                 await asyncio.wait_for(stop.wait(), timeout=wait_s)
     finally:
-        app.close()
+        app.close(clock())
         log("stopped", instance=app.id)
 
 

@@ -1,0 +1,161 @@
+"""The Agent: acts for one vehicle inside an instance (paper Fig. 2).
+
+It binds a :class:`~d2caf.adapter.VehicleAdapter` to the instance's task manager: it announces the
+vehicle's ``d2caf.Status`` every ``status_period_s``, turns what the adapter reports of the task in
+progress into task transitions (start, progress, done, failed) for the squad, and executes the
+tasks its allocator chooses. An agent may run on the vehicle, or on a gateway for a vehicle it
+tasks through the vehicle's own command link (detached mode): the agent does not care which.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from d2caf.adapter import TaskPhase, TaskProgress, VehicleAdapter
+from d2caf.errors import AdapterError, D2cafError
+from d2caf.tasks import FailReason, TaskDictionary, TaskId, TaskManager, Transition, time_of_day_s
+
+__all__ = ["Agent", "AgentStep"]
+
+_EAST_NORTH_LIMIT_M = 32766.0
+
+
+@dataclass
+class AgentStep:
+    """What one agent step produced: messages to send and task transitions to record."""
+
+    messages: list[tuple[str, dict[str, Any]]] = field(default_factory=list)
+    transitions: list[Transition] = field(default_factory=list)
+    errors: list[str] = field(default_factory=list)
+
+
+class Agent:
+    """One vehicle's representative in the squad."""
+
+    def __init__(
+        self,
+        name: str,
+        vehicle_id: int,
+        adapter: VehicleAdapter,
+        dictionary: TaskDictionary,
+        *,
+        status_period_s: float = 60.0,
+    ) -> None:
+        self.name = name
+        self.vehicle_id = vehicle_id
+        self.adapter = adapter
+        self.dictionary = dictionary
+        self.status_period_s = status_period_s
+        self._last_status_s: float | None = None
+        self._reported: TaskProgress = TaskProgress()
+
+    def capability_bits(self, now_s: float) -> int:
+        names = [name for name in self.adapter.capabilities(now_s) if name in self.dictionary.names]
+        return self.dictionary.capability_bits(names)
+
+    # -- acting ----------------------------------------------------------------------------------
+    def execute(self, task_id: TaskId, tasks: TaskManager, now_s: float) -> list[Transition]:
+        """Claim and start a task (the allocator's decision): the transitions to record and send."""
+        task = tasks.get(task_id)
+        if task is None:
+            raise AdapterError(f"{self.name}: no task {task_id}")
+        prediction = self.adapter.predict(task, now_s)
+        if not prediction.feasible:
+            raise AdapterError(f"{self.name}: task {task_id} is not feasible: {prediction.reason}")
+        claim = tasks.claim(
+            task_id, now_s=now_s, vehicle=self.vehicle_id, remaining_s=prediction.duration_s
+        )
+        self.adapter.execute(claim.task, now_s)
+        start = tasks.start(task_id, now_s=now_s, vehicle=self.vehicle_id)
+        self._reported = self.adapter.progress
+        return [claim, start]
+
+    def step(self, now_s: float, tasks: TaskManager | None, squad_size: int) -> AgentStep:
+        """Poll the vehicle; report its status when due and its task's progress when it moves."""
+        out = AgentStep()
+        progress = self.adapter.update(now_s)
+        if tasks is not None and progress.task_id is not None:
+            try:
+                out.transitions.extend(self._report(progress, tasks, now_s))
+            except D2cafError as exc:
+                out.errors.append(f"{self.name}: task {progress.task_id}: {exc}")
+        due = self._last_status_s is None or now_s - self._last_status_s >= self.status_period_s
+        status = self.status_message(now_s, squad_size, tasks)
+        if due and status is not None:
+            out.messages.append(("d2caf.Status", status))
+            self._last_status_s = now_s
+        return out
+
+    def _report(self, progress: TaskProgress, tasks: TaskManager, now_s: float) -> list[Transition]:
+        previous, self._reported = self._reported, progress
+        task_id = progress.task_id
+        if task_id is None or (progress == previous and progress.phase is TaskPhase.RUNNING):
+            return []
+        if progress.phase is TaskPhase.DONE and previous.phase is not TaskPhase.DONE:
+            return [tasks.complete(task_id, now_s=now_s, vehicle=self.vehicle_id)]
+        if progress.phase is TaskPhase.FAILED and previous.phase is not TaskPhase.FAILED:
+            reason = (
+                FailReason.TIMEOUT if "no progress" in progress.reason else FailReason.VEHICLE_FAULT
+            )
+            return [tasks.fail(task_id, reason=reason, now_s=now_s, vehicle=self.vehicle_id)]
+        if progress.phase is TaskPhase.STOPPED and previous.phase is TaskPhase.RUNNING:
+            return [tasks.abandon(task_id, now_s=now_s, vehicle=self.vehicle_id)]
+        if (
+            progress.phase is TaskPhase.RUNNING
+            and progress.progress_pct >= previous.progress_pct + 4
+        ):
+            return [
+                tasks.report_progress(
+                    task_id,
+                    progress.progress_pct,
+                    now_s=now_s,
+                    vehicle=self.vehicle_id,
+                    remaining_s=progress.remaining_s,
+                )
+            ]
+        self._reported = previous if progress.phase is TaskPhase.RUNNING else progress
+        return []
+
+    # -- announcing ----------------------------------------------------------------------------
+    def status_message(
+        self, now_s: float, squad_size: int, tasks: TaskManager | None
+    ) -> dict[str, Any] | None:
+        """The vehicle's ``d2caf.Status``, or None before the vehicle said anything."""
+        status = self.adapter.status
+        if status is None:
+            return None
+        current: dict[str, Any] | None = None
+        progress = self.adapter.progress
+        if progress.task_id is not None and progress.phase is TaskPhase.RUNNING:
+            current = {
+                "task_id": progress.task_id.to_message(),
+                "progress_pct": 4.0 * round(min(100.0, progress.progress_pct) / 4.0),
+            }
+        return {
+            "sender": self.vehicle_id,
+            "time_of_day_s": time_of_day_s(now_s),
+            "east_m": _clip(status.east_m, _EAST_NORTH_LIMIT_M),
+            "north_m": _clip(status.north_m, _EAST_NORTH_LIMIT_M),
+            "depth_m": min(max(status.depth_m, 0.0), 1000.0),
+            "heading_deg": _heading(status.heading_deg),
+            "speed_mps": max(0.0, status.speed_mps),
+            "energy_pct": int(min(max(status.energy_pct, 0.0), 100.0)),
+            "current_task": current,
+            "capability_bits": self.capability_bits(now_s),
+            "squad_size": max(1, min(64, squad_size)),
+        }
+
+    def close(self, now_s: float | None = None) -> None:
+        """Tell the vehicle: stop the task in progress and release the link."""
+        self.adapter.close(now_s)
+
+
+def _clip(value: float, limit: float) -> float:
+    return max(-limit, min(limit, value))
+
+
+def _heading(degrees: float) -> float:
+    """Into [0, 360), with the last half step folded onto north (the wire's grid ends there)."""
+    heading = degrees % 360.0
+    return 0.0 if heading >= 360.0 - 360.0 / 512.0 else heading
