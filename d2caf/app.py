@@ -34,6 +34,9 @@ from d2caf.world import Event, MemoryStore, SQLiteStore, Store, WorldModel
 
 __all__ = ["AppReport", "Application"]
 
+_REPLAY_SAVE_S = 10.0
+"""How often the replay windows of the peers are saved (a crash may forget this much)."""
+
 _COUNTER_RESERVE = 64
 """Frame counters are persisted in blocks: a restart skips at most this many, never reuses one."""
 
@@ -71,6 +74,7 @@ class Application:
         self.collaborators = collaborators
         self.coalition = coalition
         self.agents = list(agents)
+        self._replay_saved_s: float | None = None
         self._closed = False
 
     # -- composition ------------------------------------------------------------------------------
@@ -175,7 +179,16 @@ class Application:
             self._send(key, message, now_s, report)
         for sync in self.coalition.step(now_s):
             self._send("d2caf.Sync", sync, now_s, report)
+        self._save_replay_state(now_s)
         return report
+
+    def _save_replay_state(self, now_s: float, *, every_s: float = _REPLAY_SAVE_S) -> None:
+        # after a crash, frames heard since the last save could be replayed once: keep that short
+        if self._replay_saved_s is not None and now_s - self._replay_saved_s < every_s:
+            return
+        self._replay_saved_s = now_s
+        for stream in self.comms.streams().values():
+            self.world.meta_set(_replay_key(stream.name), stream.frames.replay_state())
 
     def execute(self, agent_name: str, task_id: TaskId, *, now_s: float) -> Task:
         """An allocator's decision: the agent claims and starts the task (recorded, then sent)."""
