@@ -38,11 +38,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from d2caf.errors import ConfigError, PluginError
 from d2caf.plugins import PluginRegistry
 from d2caf.plugins import registry as default_plugins
+from d2caf.yamlfile import read_yaml
 
 __all__ = [
     "AgentConfig",
@@ -491,16 +490,5 @@ def load_config(
 ) -> InstanceConfig:
     """Read and validate a configuration file; relative paths inside are relative to it."""
     file = Path(path)
-    try:
-        text = file.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
-    try:
-        document = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" line {mark.line + 1}" if mark is not None else ""
-        raise ConfigError(
-            f"{path}:{where} not valid YAML: {getattr(exc, 'problem', exc)}"
-        ) from None
+    document = read_yaml(file, ConfigError)
     return parse_config(document, str(path), plugins=plugins, base=file.parent, environ=environ)

@@ -19,13 +19,12 @@ import signal
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
-from pathlib import Path
 from typing import Any
 
-import yaml
 import zmq
 
 from d2caf.errors import ConfigError, D2cafError, TransportError
+from d2caf.yamlfile import read_yaml
 from d2caf_sitl.channel import AcousticChannel, ChannelConfig, channel_config_from_mapping
 
 __all__ = ["ChannelBroker", "main"]
@@ -194,10 +193,7 @@ class ChannelBroker:
 def load_channel_config(path: str | None) -> ChannelConfig:
     if path is None:
         return ChannelConfig()
-    try:
-        document = yaml.safe_load(Path(path).read_text(encoding="utf-8")) or {}
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f"{path}: cannot read the channel configuration: {exc}") from None
+    document = read_yaml(path, ConfigError) or {}
     if not isinstance(document, Mapping):
         raise ConfigError(f"{path}: the channel configuration must be a mapping")
     return channel_config_from_mapping(document, where=path)

@@ -16,11 +16,10 @@ from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from d2caf.errors import PluginError, SpecError
 from d2caf.plugins import PluginRegistry
 from d2caf.plugins import registry as default_plugins
+from d2caf.yamlfile import parse_yaml, read_yaml
 from d2caf_codecs.compact.fields import (
     ArrayField,
     BoolField,
@@ -581,21 +580,10 @@ def parse_spec(
     text: str, source: str = "<spec>", plugins: PluginRegistry = default_plugins
 ) -> SetSpec:
     """Read a spec from YAML text."""
-    try:
-        document = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" line {mark.line + 1}" if mark is not None else ""
-        raise SpecError(
-            f"{source}:{where} not valid YAML: {getattr(exc, 'problem', exc)}"
-        ) from None
+    document = parse_yaml(text, source, SpecError)
     return _Loader(source, plugins).load(document)
 
 
 def read_spec_file(path: str | Path, plugins: PluginRegistry = default_plugins) -> SetSpec:
     """Read a spec file; errors name the file."""
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
-        raise SpecError(f"{path}: cannot read: {exc.strerror}") from None
-    return parse_spec(text, str(path), plugins)
+    return _Loader(str(path), plugins).load(read_yaml(path, SpecError))
