@@ -14,6 +14,7 @@ Every error d2caf raises on purpose is a :class:`D2cafError`. Errors from driver
     │   ├── EncodeError    a value cannot be encoded (names the field and the value)
     │   └── DecodeError    bytes cannot be decoded; the only error a decoder raises
     │       └── FrameError a frame is refused (its ``reason``: crc, fingerprint, tag, replay, ...)
+    ├── StoreError         the world model's store failed while in use (disk full, I/O error)
     ├── AdapterError       a vehicle adapter failed
     └── TransportError     a transport or link failed
 """
@@ -30,6 +31,7 @@ __all__ = [
     "FrameError",
     "PluginError",
     "SpecError",
+    "StoreError",
     "TransportError",
     "UsageError",
 ]
@@ -73,6 +75,10 @@ class FrameError(DecodeError):
     def __init__(self, reason: str, message: str) -> None:
         super().__init__(f"{reason}: {message}")
         self.reason = reason
+
+
+class StoreError(D2cafError):
+    """The world model's store failed while in use; the message names the file."""
 
 
 class AdapterError(D2cafError):

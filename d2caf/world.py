@@ -52,7 +52,7 @@ from dataclasses import dataclass, field
 from types import MappingProxyType, TracebackType
 from typing import Any, Protocol, Self
 
-from d2caf.errors import ConfigError, UsageError
+from d2caf.errors import ConfigError, D2cafError, StoreError, UsageError
 
 __all__ = [
     "COLLABORATOR",
@@ -446,17 +446,18 @@ class SQLiteStore:
         self.close()
 
     @contextmanager
-    def _errors(self, doing: str) -> Iterator[None]:
-        # sqlite3 errors never escape: they become one line that names the file.
+    def _errors(self, doing: str, error: type[D2cafError] = StoreError) -> Iterator[None]:
+        # sqlite3 errors never escape: they become one line that names the file (ConfigError
+        # while opening: the file is unusable; StoreError afterwards: the store failed in use).
         try:
             yield
         except sqlite3.Error as exc:
-            raise ConfigError(f"{self._path}: world store: {doing}: {exc}") from exc
+            raise error(f"{self._path}: world store: {doing}: {exc}") from exc
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise ConfigError(f"{self._path}: world store holds unreadable data: {exc}") from exc
+            raise error(f"{self._path}: world store holds unreadable data: {exc}") from exc
 
     def _open(self, conn: sqlite3.Connection) -> None:
-        with self._errors("not a usable SQLite database"):
+        with self._errors("not a usable SQLite database", ConfigError):
             conn.execute("PRAGMA busy_timeout = 5000")  # another process may hold the write lock
             problems = [str(row[0]) for row in conn.execute("PRAGMA quick_check(5)")]
             if problems != ["ok"]:
