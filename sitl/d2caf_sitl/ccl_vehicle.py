@@ -43,13 +43,9 @@ saturating at 1020 s.
 
 Positions: local flat earth
 ---------------------------
-The kinematics work in east/north metres from a datum. Latitude and longitude come from an
-equirectangular projection about the datum on a sphere of radius :data:`EARTH_RADIUS_M` (the
-IUGG mean radius): ``lat = lat0 + north / R`` and ``lon = lon0 + east / (R cos lat0)`` (in
-radians), and back (:func:`local_to_latlon`, :func:`latlon_to_local`). Against a great-circle
-computation on the same sphere it is off by about ``d**2 tan(lat0) / (2 R)`` metres at ``d``
-metres from the datum: under 1 m within 3 km at 45° latitude, which is the tolerance the tests
-allow on top of CCL's latitude/longitude step (``180 / (2**23 - 1)`` degrees, about 2.4 m).
+The kinematics work in east/north metres from a datum; latitude and longitude come from
+:mod:`d2caf_sitl.geo` (under 1 m off a great circle within 3 km at 45°, the tolerance the tests
+allow on top of CCL's latitude/longitude step of ``180 / (2**23 - 1)`` degrees, about 2.4 m).
 """
 
 from __future__ import annotations
@@ -65,45 +61,18 @@ from d2caf.errors import D2cafError, UsageError
 from d2caf.transport import MediumHub, Transport
 from d2caf_codecs.ccl import ccl_message_set
 from d2caf_sitl.channel import AcousticChannel
+from d2caf_sitl.geo import latlon_to_local, local_to_latlon
 from d2caf_sitl.vehicle import Goal, Vehicle
 
 __all__ = [
     "CCL_FRAME_BYTES",
-    "EARTH_RADIUS_M",
     "CclVehicle",
     "CclVehicleNode",
     "attach_ccl_vehicle",
-    "latlon_to_local",
-    "local_to_latlon",
 ]
-
-EARTH_RADIUS_M = 6_371_008.8
-"""Mean radius of the Earth (IUGG), the sphere of the local flat-earth projection."""
 
 CCL_FRAME_BYTES = 32
 _MAX_FIX_AGE_S = 1020.0
-
-
-def local_to_latlon(
-    datum_lat_deg: float, datum_lon_deg: float, east_m: float, north_m: float
-) -> tuple[float, float]:
-    """Latitude and longitude (degrees) of a point ``east_m``/``north_m`` from the datum."""
-    lat = datum_lat_deg + math.degrees(north_m / EARTH_RADIUS_M)
-    lon = datum_lon_deg + math.degrees(
-        east_m / (EARTH_RADIUS_M * math.cos(math.radians(datum_lat_deg)))
-    )
-    lon = (lon + 180.0) % 360.0 - 180.0
-    return lat, lon
-
-
-def latlon_to_local(
-    datum_lat_deg: float, datum_lon_deg: float, lat_deg: float, lon_deg: float
-) -> tuple[float, float]:
-    """East and north metres from the datum of a latitude and longitude (the inverse)."""
-    north = math.radians(lat_deg - datum_lat_deg) * EARTH_RADIUS_M
-    dlon = (lon_deg - datum_lon_deg + 180.0) % 360.0 - 180.0
-    east = math.radians(dlon) * EARTH_RADIUS_M * math.cos(math.radians(datum_lat_deg))
-    return east, north
 
 
 @dataclass(frozen=True)

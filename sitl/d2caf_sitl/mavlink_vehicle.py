@@ -20,10 +20,8 @@ It meets the conformance points of DESIGN.md "SITL and real peers":
 
 When armed and in auto (mission) mode it flies the mission on a :class:`~d2caf_sitl.vehicle.Vehicle`.
 
-Positions: the vehicle model works in metres east/north of a datum. The conversion is a local
-flat-earth (equirectangular) approximation around the datum on the WGS-84 equatorial radius,
-``north = R * dlat``, ``east = R * cos(lat0) * dlon`` (radians): below 0.1 % error within ~10 km of
-the datum, which covers an MCM area. Altitude is metres above the datum (sea level): depth is
+Positions: the vehicle model works in metres east/north of a datum, converted to latitude and
+longitude by :mod:`d2caf_sitl.geo` (the same local flat earth as every stub). Altitude is metres above the datum (sea level): depth is
 ``max(0, -alt)``; all three global frames are read that way.
 
 Time: ``now_s`` is the link clock (timeouts, stream intervals). ``time_scale`` makes the kinematics run
@@ -49,19 +47,15 @@ os.environ["MAVLINK20"] = "1"
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from d2caf_sitl.geo import latlon_to_local, local_to_latlon
 from d2caf_sitl.vehicle import Goal, Vehicle, VehicleSpec, VehicleState
 
 __all__ = [
-    "EARTH_RADIUS_M",
     "MavlinkVehicle",
     "MissionItem",
-    "en_to_ll",
-    "ll_to_en",
     "main",
     "run_udp",
 ]
-
-EARTH_RADIUS_M = 6378137.0
 
 M = mavlink
 COMPONENT_ID = 1
@@ -107,24 +101,6 @@ DEFAULT_INTERVALS_S: dict[int, float] = {
     M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
     M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
 }
-
-
-def ll_to_en(
-    lat_deg: float, lon_deg: float, lat0_deg: float, lon0_deg: float
-) -> tuple[float, float]:
-    """(east_m, north_m) of a position, flat earth around the datum (see the module docstring)."""
-    north = math.radians(lat_deg - lat0_deg) * EARTH_RADIUS_M
-    east = math.radians(lon_deg - lon0_deg) * EARTH_RADIUS_M * math.cos(math.radians(lat0_deg))
-    return east, north
-
-
-def en_to_ll(
-    east_m: float, north_m: float, lat0_deg: float, lon0_deg: float
-) -> tuple[float, float]:
-    """(lat_deg, lon_deg) of a point east/north of the datum: the inverse of :func:`ll_to_en`."""
-    lat = lat0_deg + math.degrees(north_m / EARTH_RADIUS_M)
-    lon = lon0_deg + math.degrees(east_m / (EARTH_RADIUS_M * math.cos(math.radians(lat0_deg))))
-    return lat, lon
 
 
 @dataclass(frozen=True)
@@ -236,7 +212,7 @@ class MavlinkVehicle:
     @property
     def position_ll(self) -> tuple[float, float]:
         s = self.vehicle.state
-        return en_to_ll(s.east_m, s.north_m, *self.datum)
+        return local_to_latlon(*self.datum, s.east_m, s.north_m)
 
     def item_goal(self, item: MissionItem) -> tuple[float, float, float]:
         """(east_m, north_m, depth_m) of a navigation item."""
@@ -244,7 +220,7 @@ class MavlinkVehicle:
             lat, lon = item.x / 1e7, item.y / 1e7
         else:
             raise ValueError(f"frame {item.frame} has no position")
-        east, north = ll_to_en(lat, lon, *self.datum)
+        east, north = latlon_to_local(*self.datum, lat, lon)
         return east, north, max(0.0, -item.z)
 
     # -- input ------------------------------------------------------------------------------------

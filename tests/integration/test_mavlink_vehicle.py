@@ -18,7 +18,8 @@ os.environ["MAVLINK20"] = "1"
 
 from pymavlink.dialects.v20 import common as M
 
-from d2caf_sitl.mavlink_vehicle import MavlinkVehicle, en_to_ll, ll_to_en
+from d2caf_sitl.geo import latlon_to_local, local_to_latlon
+from d2caf_sitl.mavlink_vehicle import MavlinkVehicle
 from d2caf_sitl.vehicle import Vehicle, VehicleSpec, VehicleState
 
 LAT0, LON0 = 43.1, 5.9
@@ -88,7 +89,7 @@ def _waypoints(n: int, spacing_m: float = 30.0) -> list[tuple[float, float, floa
         east = (i // 2) * spacing_m
         north = spacing_m if (i // 2) % 2 == 0 else 0.0
         north = north if i % 2 == 0 else spacing_m - north
-        lat, lon = en_to_ll(east, north + 10.0, LAT0, LON0)
+        lat, lon = local_to_latlon(LAT0, LON0, east, north + 10.0)
         points.append((lat, lon, -2.0))
     return points
 
@@ -162,11 +163,11 @@ def _upload(gcs: GroundStation, n: int, drop: int | None = None, target: int = 1
 
 
 def test_flat_earth_round_trip() -> None:
-    lat, lon = en_to_ll(1234.5, -987.6, LAT0, LON0)
-    east, north = ll_to_en(lat, lon, LAT0, LON0)
+    lat, lon = local_to_latlon(LAT0, LON0, 1234.5, -987.6)
+    east, north = latlon_to_local(LAT0, LON0, lat, lon)
     assert abs(east - 1234.5) < 1e-6 and abs(north + 987.6) < 1e-6
     # 1 minute of latitude is about one nautical mile
-    assert abs(ll_to_en(LAT0 + 1 / 60, LON0, LAT0, LON0)[1] - 1855) < 10
+    assert abs(latlon_to_local(LAT0, LON0, LAT0 + 1 / 60, LON0)[1] - 1855) < 10
 
 
 def test_heartbeat_from_component_1_at_1_hz() -> None:
@@ -374,7 +375,7 @@ def test_mission_flies_to_the_last_item() -> None:
     assert _of(msgs, "MISSION_CURRENT")[-1].mission_state == M.MISSION_STATE_COMPLETE
     # it is at the last waypoint, at depth, and the speed item took effect
     lat, lon, _ = _waypoints(n)[-1]
-    east, north = ll_to_en(lat, lon, LAT0, LON0)
+    east, north = latlon_to_local(LAT0, LON0, lat, lon)
     assert vehicle.vehicle.distance_to(east, north) <= vehicle.vehicle.spec.arrival_radius_m
     assert abs(vehicle.vehicle.state.depth_m - 2.0) < 0.6
     assert vehicle.vehicle.goal is not None and vehicle.vehicle.goal.speed_mps == 2.5
@@ -471,7 +472,7 @@ def _raw_items(n: int, offset_m: float = 0.0) -> list[Any]:
 
     items = []
     for i in range(n):
-        lat, lon = en_to_ll(15.0 * (i // 2) + offset_m, 15.0 * (i % 2) + 10.0, LAT0, LON0)
+        lat, lon = local_to_latlon(LAT0, LON0, 15.0 * (i // 2) + offset_m, 15.0 * (i % 2) + 10.0)
         items.append(
             RawItem(
                 i,
