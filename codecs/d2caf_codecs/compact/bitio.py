@@ -7,7 +7,15 @@ from __future__ import annotations
 
 from d2caf.errors import DecodeError
 
-__all__ = ["BitReader", "BitWriter", "TraceWriter"]
+__all__ = ["BitReader", "BitWriter", "TraceWriter", "as_bytes"]
+
+
+def as_bytes(data: object, what: str = "") -> bytes:
+    """``data`` as bytes (bytearray and memoryview accepted); anything else is a ``DecodeError``."""
+    if isinstance(data, bytes | bytearray | memoryview):
+        return bytes(data)
+    prefix = f"{what}: " if what else ""
+    raise DecodeError(f"{prefix}{type(data).__name__} is not bytes")
 
 
 class BitWriter:

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from d2caf.errors import DecodeError, EncodeError
-from d2caf_codecs.compact.bitio import BitReader, BitWriter
+from d2caf_codecs.compact.bitio import BitReader, BitWriter, as_bytes
 from d2caf_codecs.compact.fields import (
     ArrayField,
     BoolField,
@@ -528,12 +528,6 @@ class _Generator:
         return f"{self.field_ref(field)}.unwire_code({code})"
 
 
-def _as_bytes(data: Any) -> bytes:
-    if isinstance(data, bytes | bytearray | memoryview):
-        return bytes(data)
-    raise DecodeError(f"{type(data).__name__} is not bytes")
-
-
 def compile_message(
     message: CompactMessage,
     slow_encode: Callable[[Mapping[str, Any]], bytes],
@@ -571,7 +565,7 @@ def compile_message(
         _bad_code=bad_code,
         math=math,
         _floor=math.floor,
-        _as_bytes=_as_bytes,
+        _as_bytes=as_bytes,
         _slow_encode=slow_encode,
         _wrong_header=wrong_header,
         _bad_padding=bad_padding,

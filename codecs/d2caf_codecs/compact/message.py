@@ -13,7 +13,7 @@ from d2caf.errors import DecodeError, EncodeError, SpecError
 from d2caf.plugins import PluginRegistry
 from d2caf.plugins import registry as default_plugins
 from d2caf_codecs.compact import codegen, describe
-from d2caf_codecs.compact.bitio import BitReader, BitWriter, TraceWriter
+from d2caf_codecs.compact.bitio import BitReader, BitWriter, TraceWriter, as_bytes
 from d2caf_codecs.compact.fields import Field, check_keys
 from d2caf_codecs.compact.spec import HeaderSpec, MessageSpec, SetSpec, parse_spec, read_spec_file
 
@@ -333,9 +333,7 @@ class MessageSet(CodecSet):
         return message.key, body, pos
 
     def decode_any(self, data: bytes) -> tuple[str, Message]:
-        if not isinstance(data, bytes | bytearray | memoryview):
-            raise DecodeError(f"{self.name}: {type(data).__name__} is not bytes")
-        data = bytes(data)
+        data = as_bytes(data, self.name)
         nbits = len(data) * 8
         value = int.from_bytes(data, "big")
         key, message, pos = self._decode_one(value, nbits, 0)
@@ -373,9 +371,7 @@ class MessageSet(CodecSet):
             out.append((key, message))
 
     def decode_many(self, data: bytes) -> list[tuple[str, Message]]:
-        if not isinstance(data, bytes | bytearray | memoryview):
-            raise DecodeError(f"{self.name}: {type(data).__name__} is not bytes")
-        data = bytes(data)
+        data = as_bytes(data, self.name)
         return self.decode_many_bits(int.from_bytes(data, "big"), len(data) * 8)
 
     def __repr__(self) -> str:
