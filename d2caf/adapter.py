@@ -15,6 +15,13 @@ integrator implements five hooks:
 
 Hooks raise :class:`~d2caf.errors.AdapterError` (driver errors chained) when the vehicle refuses
 or cannot be reached. Time is always given: the same adapter runs in the simulator and at sea.
+
+One optional hook, ``reattach(task, now_s)``, lets an adapter restarted mid-task check that the
+vehicle still does the task it was given (see :meth:`VehicleAdapter.resume`).
+
+The base class fails a running task on its own when the vehicle stops making progress for
+``stall_timeout_s`` or, when ``link_timeout_s`` is set, when no status has come from the vehicle
+for that long (``poll`` returns a status only when something new was read).
 """
 
 from __future__ import annotations
@@ -26,7 +33,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from d2caf.errors import AdapterError
-from d2caf.tasks import Task, TaskId
+from d2caf.tasks import FailReason, Task, TaskId
 
 __all__ = [
     "Poll",
@@ -86,30 +93,47 @@ class TaskProgress:
     started_s: float | None = None
     updated_s: float | None = None
     remaining_s: float | None = None
+    fail_code: int = FailReason.UNSPECIFIED
+    """Failed only: the :class:`~d2caf.tasks.FailReason` (or domain code) told to the squad."""
 
 
 @dataclass(frozen=True)
 class Poll:
-    """What :meth:`VehicleAdapter.poll` read from the vehicle."""
+    """What :meth:`VehicleAdapter.poll` read from the vehicle.
+
+    ``status`` is None when nothing new came from the vehicle since the last poll (the base class
+    times the link out on that). ``failed_reason`` fails the running task; ``fail_code`` says
+    which :class:`~d2caf.tasks.FailReason` the squad hears.
+    """
 
     status: VehicleStatus | None = None
     progress_pct: float | None = None
     remaining_s: float | None = None
     finished: bool = False
     failed_reason: str | None = None
+    fail_code: int = FailReason.VEHICLE_FAULT
     details: Mapping[str, Any] = field(default_factory=dict)
 
 
 class VehicleAdapter(ABC):
     """Base of every adapter: implement the five hooks; the rest is done here."""
 
-    def __init__(self, *, vehicle_id: int, name: str = "vehicle", stall_timeout_s: float = 600.0):
+    def __init__(
+        self,
+        *,
+        vehicle_id: int,
+        name: str = "vehicle",
+        stall_timeout_s: float = 600.0,
+        link_timeout_s: float | None = None,
+    ):
         self.vehicle_id = vehicle_id
         self.name = name
         self.stall_timeout_s = stall_timeout_s
+        self.link_timeout_s = link_timeout_s
         self._progress = TaskProgress()
         self._status: VehicleStatus | None = None
         self._last_change_s: float | None = None
+        self._last_heard_s: float | None = None
         self._closed = False
 
     # -- the five hooks ----------------------------------------------------------------------------
@@ -133,6 +157,10 @@ class VehicleAdapter(ABC):
     def poll(self, now_s: float) -> Poll:
         """Read the vehicle."""
 
+    def reattach(self, task: Task, now_s: float) -> bool:
+        """After a restart: is the vehicle still on ``task``? (default: trust it is)."""
+        return True
+
     # -- the generic work ------------------------------------------------------------------------
     @property
     def progress(self) -> TaskProgress:
@@ -146,6 +174,11 @@ class VehicleAdapter(ABC):
     def busy(self) -> bool:
         return self._progress.phase is TaskPhase.RUNNING
 
+    @property
+    def last_heard_s(self) -> float | None:
+        """When the vehicle last said something (a poll with a status)."""
+        return self._last_heard_s
+
     def execute(self, task: Task, now_s: float) -> TaskProgress:
         """Start ``task`` (stopping the one in progress first, if any)."""
         if self._closed:
@@ -157,6 +190,47 @@ class VehicleAdapter(ABC):
         self.start_task(task, now_s)
         self._progress = TaskProgress(task.id, TaskPhase.RUNNING, 0.0, "", now_s, now_s)
         self._last_change_s = now_s
+        if self._last_heard_s is None:
+            self._last_heard_s = now_s
+        return self._progress
+
+    def resume(
+        self,
+        task: Task,
+        now_s: float,
+        *,
+        progress_pct: float = 0.0,
+        started_s: float | None = None,
+    ) -> TaskProgress:
+        """Take up ``task`` again after a restart of the adapter (the vehicle went on with it).
+
+        The vehicle is not told anything: :meth:`reattach` asks it whether it is still on the
+        task; if not, the task is failed with that reason.
+        """
+        if self._closed:
+            raise AdapterError(f"{self.name}: the adapter is closed")
+        self._last_change_s = self._last_heard_s = now_s
+        started = now_s if started_s is None else started_s
+        try:
+            still_on = self.reattach(task, now_s)
+        except AdapterError as exc:
+            still_on, why = False, f"vehicle unreachable after restart: {exc}"
+        else:
+            why = "the vehicle is no longer on the task after a restart"
+        if still_on:
+            self._progress = TaskProgress(
+                task.id, TaskPhase.RUNNING, progress_pct, "", started, now_s
+            )
+        else:
+            self._progress = TaskProgress(
+                task.id,
+                TaskPhase.FAILED,
+                progress_pct,
+                why,
+                started,
+                now_s,
+                fail_code=FailReason.VEHICLE_FAULT,
+            )
         return self._progress
 
     def cancel(self, now_s: float, *, reason: str = "cancelled") -> TaskProgress:
@@ -181,16 +255,31 @@ class VehicleAdapter(ABC):
                     phase=TaskPhase.FAILED,
                     reason=f"vehicle unreachable: {exc}",
                     updated_s=now_s,
+                    fail_code=FailReason.UNREACHABLE,
                 )
             return self._progress
         if polled.status is not None:
             self._status = polled.status
+            self._last_heard_s = now_s
         if not self.busy:
             return self._progress
         progress = self._progress
+        heard_s = self._last_heard_s if self._last_heard_s is not None else now_s
         if polled.failed_reason is not None:
             self._progress = replace(
-                progress, phase=TaskPhase.FAILED, reason=polled.failed_reason, updated_s=now_s
+                progress,
+                phase=TaskPhase.FAILED,
+                reason=polled.failed_reason,
+                updated_s=now_s,
+                fail_code=polled.fail_code,
+            )
+        elif self.link_timeout_s is not None and now_s - heard_s > self.link_timeout_s:
+            self._progress = replace(
+                progress,
+                phase=TaskPhase.FAILED,
+                reason=f"link lost: nothing from the vehicle for {now_s - heard_s:.0f} s",
+                updated_s=now_s,
+                fail_code=FailReason.UNREACHABLE,
             )
         elif polled.finished:
             self._progress = replace(
@@ -214,6 +303,7 @@ class VehicleAdapter(ABC):
                     phase=TaskPhase.FAILED,
                     updated_s=now_s,
                     reason=f"no progress for {self.stall_timeout_s:.0f} s",
+                    fail_code=FailReason.TIMEOUT,
                 )
         return self._progress
 

@@ -95,9 +95,7 @@ class Agent:
         if progress.phase is TaskPhase.DONE and previous.phase is not TaskPhase.DONE:
             return [tasks.complete(task_id, now_s=now_s, vehicle=self.vehicle_id)]
         if progress.phase is TaskPhase.FAILED and previous.phase is not TaskPhase.FAILED:
-            reason = (
-                FailReason.TIMEOUT if "no progress" in progress.reason else FailReason.VEHICLE_FAULT
-            )
+            reason = progress.fail_code or FailReason.VEHICLE_FAULT
             return [tasks.fail(task_id, reason=reason, now_s=now_s, vehicle=self.vehicle_id)]
         if progress.phase is TaskPhase.STOPPED and previous.phase is TaskPhase.RUNNING:
             return [tasks.abandon(task_id, now_s=now_s, vehicle=self.vehicle_id)]

@@ -86,9 +86,12 @@ class Application:
         plugins: PluginRegistry = default_plugins,
         transports: Mapping[str, Transport] | None = None,
         store: Store | None = None,
+        adapters: Mapping[str, VehicleAdapter] | None = None,
     ) -> Application:
         """Compose an instance. ``transports`` replaces configured ones by stream name (the
-        simulator passes its in-memory transports); ``store`` replaces the configured store."""
+        simulator passes its in-memory transports); ``adapters`` replaces configured adapters by
+        agent name (the simulator's adapters on in-memory vehicle links); ``store`` replaces the
+        configured store."""
         registry = CodecRegistry()
         for name in config.message_sets:
             registry.register_set(load_codec_set(name, plugins))
@@ -132,7 +135,10 @@ class Application:
             member_timeout_s=config.coalition.member_timeout_s,
             max_sync_s=config.coalition.max_sync_s,
         )
-        agents = [_agent(agent, dictionary, config, plugins) for agent in config.agents]
+        agents = [
+            _agent(agent, dictionary, config, plugins, (adapters or {}).get(agent.name))
+            for agent in config.agents
+        ]
         app = cls(
             config,
             registry=registry,
@@ -297,12 +303,19 @@ class Application:
 
 
 def _agent(
-    agent: AgentConfig, dictionary: Any, config: InstanceConfig, plugins: PluginRegistry
+    agent: AgentConfig,
+    dictionary: Any,
+    config: InstanceConfig,
+    plugins: PluginRegistry,
+    given: VehicleAdapter | None,
 ) -> Agent:
     if dictionary is None:
         raise ConfigError(f"{config.source}: task_dictionary: an instance with agents needs one")
-    factory = plugins.load("adapters", agent.adapter.kind)
-    adapter = factory(agent.adapter.params, vehicle_id=agent.vehicle_id, name=agent.name)
+    if given is not None:
+        adapter: Any = given
+    else:
+        factory = plugins.load("adapters", agent.adapter.kind)
+        adapter = factory(agent.adapter.params, vehicle_id=agent.vehicle_id, name=agent.name)
     if not isinstance(adapter, VehicleAdapter):
         raise PluginError(f"adapters plugin {agent.adapter.kind!r} did not give a VehicleAdapter")
     return Agent(

@@ -16,8 +16,9 @@ from d2caf.adapter import Poll, Prediction, TaskPhase, VehicleAdapter, VehicleSt
 from d2caf.app import Application
 from d2caf.config import parse_config
 from d2caf.errors import AdapterError
+from d2caf.mcm import MCM_TASKS
 from d2caf.plugins import PluginRegistry
-from d2caf.tasks import Task, TaskState
+from d2caf.tasks import FailReason, Task, TaskManager, TaskState
 from d2caf.transport import IdealMedium, MediumHub
 from d2caf_sitl.vehicle import Goal, Vehicle, VehicleSpec
 
@@ -178,3 +179,62 @@ def test_closing_the_instance_tells_the_vehicle(plugins: PluginRegistry) -> None
     assert adapter.busy
     app.close(11.0)
     assert not adapter.busy and adapter.progress.reason == "shutting down"
+
+
+class SilentAdapter(GoToAdapter):
+    """Polls answer, but say nothing new once ``silent`` is set (a link that went quiet)."""
+
+    silent = False
+    still_on_task = True
+
+    def poll(self, now_s: float) -> Poll:
+        polled = super().poll(now_s)
+        return Poll(None, progress_pct=polled.progress_pct) if self.silent else polled
+
+    def reattach(self, task: Task, now_s: float) -> bool:
+        return self.still_on_task
+
+
+def test_a_quiet_link_fails_the_task_within_the_link_timeout(plugins: PluginRegistry) -> None:
+    hub = MediumHub(IdealMedium())
+    app = build(1, hub, plugins, agent=False)
+    task = app.inject_task("identify", 1000.0, 0.0, now_s=0.0)
+    adapter = SilentAdapter({}, vehicle_id=1, name="auv")
+    adapter.link_timeout_s = 30.0
+    adapter.execute(task, 0.0)
+    for second in range(1, 11):
+        adapter.update(float(second))
+    assert adapter.last_heard_s == 10.0
+    adapter.silent = True
+    for second in range(11, 41):
+        assert adapter.update(float(second)).phase is TaskPhase.RUNNING
+    failed = adapter.update(41.0)
+    assert failed.phase is TaskPhase.FAILED and failed.fail_code == FailReason.UNREACHABLE
+    assert "nothing from the vehicle for 31 s" in failed.reason
+    app.close()
+
+
+def test_resume_after_a_restart_asks_the_vehicle(plugins: PluginRegistry) -> None:
+    hub = MediumHub(IdealMedium())
+    app = build(1, hub, plugins, agent=False)
+    task = app.inject_task("identify", 300.0, 0.0, now_s=0.0)
+    again = SilentAdapter({}, vehicle_id=1, name="auv")
+    resumed = again.resume(task, 50.0, progress_pct=40.0, started_s=10.0)
+    assert resumed.phase is TaskPhase.RUNNING and resumed.progress_pct == 40.0
+    assert resumed.started_s == 10.0 and again.busy
+    gone = SilentAdapter({}, vehicle_id=1, name="auv")
+    gone.still_on_task = False
+    refused = gone.resume(task, 50.0, progress_pct=40.0)
+    assert refused.phase is TaskPhase.FAILED and "no longer on the task" in refused.reason
+    assert refused.fail_code == FailReason.VEHICLE_FAULT and not gone.busy
+    app.close()
+
+
+def test_a_stalled_task_fails_as_a_timeout() -> None:
+    adapter = GoToAdapter({"stall_s": 20.0}, vehicle_id=1, name="auv")
+    task = TaskManager(MCM_TASKS, local_id=1).create("identify", 500.0, 0.0, now_s=0.0).task
+    adapter.execute(task, 0.0)
+    adapter.vehicle.stop()
+    for second in range(1, 30):
+        progress = adapter.update(float(second))
+    assert progress.phase is TaskPhase.FAILED and progress.fail_code == FailReason.TIMEOUT
