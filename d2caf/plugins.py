@@ -89,8 +89,27 @@ GROUPS: dict[str, PluginGroup] = {
             {"compact": "d2caf_codecs.compact.format:COMPACT_FORMAT"},
             "spec file formats: an object with load(path) and check(codec_set, ...)",
         ),
-        PluginGroup("adapters", _check_callable, {}, "vehicle adapters"),
-        PluginGroup("allocators", _check_callable, {}, "task allocators"),
+        PluginGroup(
+            "adapters",
+            _check_callable,
+            {
+                "mavlink": "d2caf_adapters.mavlink:mavlink_adapter",
+                "can": "d2caf_adapters.can:can_adapter",
+                "ccl": "d2caf_adapters.ccl:ccl_adapter",
+            },
+            "vehicle adapters: a callable (params, *, vehicle_id, name) -> VehicleAdapter",
+        ),
+        PluginGroup(
+            "allocators",
+            _check_callable,
+            {
+                "lalliance": "d2caf.allocation.lalliance:lalliance_allocator",
+                "solo": "d2caf.allocation.solo:solo_allocator",
+                "auction": "d2caf.allocation.auction:auction_allocator",
+                "oracle": "d2caf.allocation.oracle:oracle_allocator",
+            },
+            "task allocators: a callable (params) -> Allocator",
+        ),
         PluginGroup(
             "transports",
             _check_callable,
@@ -99,6 +118,13 @@ GROUPS: dict[str, PluginGroup] = {
                 "zmq": "d2caf.runtime.zmq_link:pubsub_transport",
             },
             "link transports: a callable (params, *, node, name) -> Transport",
+        ),
+        PluginGroup(
+            "simulators",
+            _check_callable,
+            {"sitl": "d2caf_sitl.cli:run_sim"},
+            "what `d2caf sim` runs: a callable (scenario_path, *, seed, allocator, report_path,"
+            " plot_path, duration_s, quiet) -> report",
         ),
         PluginGroup(
             "tasks",

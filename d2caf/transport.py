@@ -15,10 +15,11 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
-from d2caf.errors import TransportError
+from d2caf.errors import TransportError, UsageError
 
 __all__ = [
     "Delivery",
@@ -27,6 +28,7 @@ __all__ = [
     "Medium",
     "MediumHub",
     "Received",
+    "SharedTransport",
     "Transport",
 ]
 
@@ -186,3 +188,113 @@ class InMemoryTransport(Transport):
 
     def close(self) -> None:
         self._closed = True
+
+
+class SharedTransport:
+    """One modem, several users: views of one :class:`Transport` that split what it receives.
+
+    A detached gateway has one acoustic modem (one node id) that carries both d2caf frames, for
+    the CommunicationsManager, and CCL frames, for the adapter of the vehicle it tasks. Each
+    :meth:`view` is a :class:`Transport` of its own. A received frame goes to the first view
+    (in the order they were made) whose ``accept`` says yes, else to the default view (the one
+    made without ``accept``); with no default view it is dropped and counted in
+    :attr:`unclaimed`. Sends from every view go through the one transport, so the views share
+    its TDMA slot, its frame in the air and its blackouts, and a send at a bad time does what
+    the underlying transport does. Each view's ``receive`` reads the underlying transport once
+    and keeps what belongs to the other views until they read it. No I/O of its own.
+    """
+
+    def __init__(self, transport: Transport) -> None:
+        self.transport = transport
+        self.unclaimed = 0
+        """Frames no view accepted while there was no default view."""
+        self._views: list[_SharedView] = []
+        self._default: _SharedView | None = None
+        self._closed = False
+
+    def view(self, name: str, accept: Callable[[Received], bool] | None = None) -> Transport:
+        """A view named ``name`` that receives the frames ``accept`` takes (``None``: the rest)."""
+        if self._closed:
+            raise TransportError(f"{self.transport.name}: the shared transport is closed")
+        if any(v.name == name for v in self._views):
+            raise UsageError(f"{self.transport.name}: a view named {name!r} exists already")
+        if accept is None and self._default is not None:
+            raise UsageError(
+                f"{self.transport.name}: view {name!r}: there is a default view already"
+                f" ({self._default.name!r}); give an accept function"
+            )
+        made = _SharedView(self, name, accept)
+        self._views.append(made)
+        if accept is None:
+            self._default = made
+        return made
+
+    def pump(self, now_s: float) -> None:
+        """Read the underlying transport once and hand each frame to its view."""
+        if self._closed:
+            return
+        for frame in self.transport.receive(now_s):
+            target = next(
+                (
+                    v
+                    for v in self._views
+                    if v.accept is not None and not v.closed and v.accept(frame)
+                ),
+                self._default,
+            )
+            if target is None or target.closed:
+                self.unclaimed += 1
+            else:
+                target.inbox.append(frame)
+
+    def close(self) -> None:
+        """Close every view and the underlying transport; safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        for made in self._views:
+            made.close()
+        self.transport.close()
+
+
+class _SharedView(Transport):
+    """One user's end of a :class:`SharedTransport`."""
+
+    def __init__(
+        self, shared: SharedTransport, name: str, accept: Callable[[Received], bool] | None
+    ) -> None:
+        self.shared = shared
+        self.name = name
+        self.accept = accept
+        self.frame_bytes = shared.transport.frame_bytes
+        self.inbox: deque[Received] = deque()
+        self.closed = False
+
+    def send(self, data: bytes, now_s: float) -> None:
+        if self.closed:
+            raise TransportError(f"{self.name}: the view is closed")
+        self.shared.transport.send(data, now_s)
+
+    def receive(self, now_s: float) -> list[Received]:
+        if self.closed:
+            return []
+        self.shared.pump(now_s)
+        # a frame the other view pumped at a later time is kept until this view gets there
+        ready = [frame for frame in self.inbox if frame.arrival_s <= now_s]
+        if len(ready) == len(self.inbox):
+            self.inbox.clear()
+        else:
+            kept = [frame for frame in self.inbox if frame.arrival_s > now_s]
+            self.inbox.clear()
+            self.inbox.extend(kept)
+        return ready
+
+    def next_send_s(self, now_s: float) -> float:
+        return self.shared.transport.next_send_s(now_s)
+
+    def in_blackout(self, now_s: float) -> bool:
+        return self.shared.transport.in_blackout(now_s)
+
+    def close(self) -> None:
+        self.closed = True
+        self.inbox.clear()

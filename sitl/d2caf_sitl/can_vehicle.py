@@ -337,8 +337,14 @@ class CanVehicle:
         duration_s: float | None = None,
         stop: threading.Event | None = None,
         poll_s: float = 0.05,
+        time_scale: float = 1.0,
     ) -> None:
-        """Serve the bus on ``clock`` until ``duration_s`` has passed or ``stop`` is set."""
+        """Serve the bus on ``clock`` until ``duration_s`` has passed or ``stop`` is set.
+
+        ``time_scale``: clock seconds per wall-clock second (a clock running faster than the
+        wall clock waits for frames that much shorter)."""
+        if not math.isfinite(time_scale) or time_scale <= 0:
+            raise ConfigError(f"time_scale: {time_scale!r} is not a positive number")
         bus = self._require_bus()
         start = clock()
         while not (stop is not None and stop.is_set()):
@@ -348,7 +354,7 @@ class CanVehicle:
             for frame in self.tick(now):
                 bus.send(frame)
             due = self.next_due_s()
-            wait = poll_s if due is None else max(0.0, min(poll_s, due - now))
+            wait = poll_s if due is None else max(0.0, min(poll_s, (due - now) / time_scale))
             msg = bus.recv(timeout=wait)
             while msg is not None:
                 self.handle(msg, clock())
@@ -376,6 +382,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--power-hz", type=float, default=None)
     parser.add_argument("--guidance-hz", type=float, default=None)
     parser.add_argument("--duration", type=float, default=None, help="stop after this many s")
+    parser.add_argument(
+        "--time-scale",
+        type=float,
+        default=1.0,
+        help="simulated seconds per wall-clock second (the peer must run its clock as fast)",
+    )
     args = parser.parse_args(argv)
 
     try:
@@ -409,7 +421,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             guidance_hz=args.guidance_hz,
         )
         print(f"can_vehicle: serving {args.interface}:{args.channel}", flush=True)
-        stub.run(duration_s=args.duration, stop=stop)
+        scale = args.time_scale
+        if not math.isfinite(scale) or scale <= 0:
+            raise ConfigError(f"--time-scale: {scale!r} is not a positive number")
+        origin = time.monotonic()
+        stub.run(
+            clock=lambda: origin + (time.monotonic() - origin) * scale,
+            duration_s=args.duration,
+            stop=stop,
+            time_scale=scale,
+        )
     except KeyboardInterrupt:
         pass
     except ConfigError as exc:

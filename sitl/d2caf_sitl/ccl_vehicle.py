@@ -44,7 +44,7 @@ saturating at 1020 s.
 Positions: local flat earth
 ---------------------------
 The kinematics work in east/north metres from a datum; latitude and longitude come from
-:mod:`d2caf_sitl.geo` (under 1 m off a great circle within 3 km at 45°, the tolerance the tests
+:mod:`d2caf.geo` (under 1 m off a great circle within 3 km at 45°, the tolerance the tests
 allow on top of CCL's latitude/longitude step of ``180 / (2**23 - 1)`` degrees, about 2.4 m).
 """
 
@@ -58,10 +58,10 @@ from datetime import UTC, datetime
 from typing import Any
 
 from d2caf.errors import D2cafError, UsageError
+from d2caf.geo import latlon_to_local, local_to_latlon
 from d2caf.transport import MediumHub, Transport
 from d2caf_codecs.ccl import ccl_message_set
 from d2caf_sitl.channel import AcousticChannel
-from d2caf_sitl.geo import latlon_to_local, local_to_latlon
 from d2caf_sitl.vehicle import Goal, Vehicle
 
 __all__ = [

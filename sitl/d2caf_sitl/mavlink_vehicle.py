@@ -19,9 +19,16 @@ It meets the conformance points of DESIGN.md "SITL and real peers":
   item is reached.
 
 When armed and in auto (mission) mode it flies the mission on a :class:`~d2caf_sitl.vehicle.Vehicle`.
+A waypoint's param1 is its hold time (s, kinematic time), as in ArduPilot and PX4:
+MISSION_ITEM_REACHED is sent on arrival, the next item starts when the hold is over.
+
+Signing (``signing_key``, 32 bytes): frames are signed, and unsigned or badly signed frames are
+ignored; the signature is checked before the stream timestamp moves
+(:class:`d2caf_adapters.mavlink.VerifyFirstMAVLink`). The UDP shell can drop datagrams both ways
+(``loss``, seeded) to exercise the ground station's retransmissions.
 
 Positions: the vehicle model works in metres east/north of a datum, converted to latitude and
-longitude by :mod:`d2caf_sitl.geo` (the same local flat earth as every stub). Altitude is metres above the datum (sea level): depth is
+longitude by :mod:`d2caf.geo` (the same local flat earth as every stub). Altitude is metres above the datum (sea level): depth is
 ``max(0, -alt)``; all three global frames are read that way.
 
 Time: ``now_s`` is the link clock (timeouts, stream intervals). ``time_scale`` makes the kinematics run
@@ -37,6 +44,7 @@ import argparse
 import contextlib
 import math
 import os
+import random
 import select
 import time
 from collections.abc import Callable, Sequence
@@ -47,7 +55,8 @@ os.environ["MAVLINK20"] = "1"
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from d2caf_sitl.geo import latlon_to_local, local_to_latlon
+from d2caf.geo import latlon_to_local, local_to_latlon
+from d2caf_adapters.mavlink import VerifyFirstMAVLink, setup_signing
 from d2caf_sitl.vehicle import Goal, Vehicle, VehicleSpec, VehicleState
 
 __all__ = [
@@ -156,6 +165,7 @@ class MavlinkVehicle:
         request_timeout_s: float = 0.5,
         request_retries: int = 5,
         time_scale: float = 1.0,
+        signing_key: bytes | None = None,
     ) -> None:
         if not 1 <= sysid <= 255:
             raise ValueError(f"sysid: {sysid} is not in 1..255")
@@ -179,6 +189,10 @@ class MavlinkVehicle:
         self._mav = M.MAVLink(self._buffer, srcSystem=sysid, srcComponent=COMPONENT_ID)
         self._mav.robust_parsing = True
         self._parser = M.MAVLink(None, srcSystem=sysid, srcComponent=COMPONENT_ID)
+        if signing_key is not None:
+            setup_signing(self._mav, signing_key)
+            self._parser = VerifyFirstMAVLink(None, srcSystem=sysid, srcComponent=COMPONENT_ID)
+            self._parser.signing = self._mav.signing  # one timestamp for both directions
         self._parser.robust_parsing = True
         self.mission: list[MissionItem] = []
         self.current_seq = 0
@@ -192,6 +206,8 @@ class MavlinkVehicle:
         self._last_tick_s: float | None = None
         self.reached: list[int] = []
         """Every MISSION_ITEM_REACHED sent, in order."""
+        self._hold_until_s: float | None = None
+        """Kinematic time at which the hold at the current waypoint ends (None: not holding)."""
 
     # -- helpers ----------------------------------------------------------------------------------
     def _send(self, msg: Any) -> None:
@@ -347,6 +363,7 @@ class MavlinkVehicle:
     def _set_mission(self, items: list[MissionItem]) -> None:
         self.mission = list(items)
         self.current_seq = 0
+        self._hold_until_s = None
         self.mission_complete = False
         self._mission_speed = None
         if self.mode == "auto":
@@ -428,6 +445,7 @@ class MavlinkVehicle:
             return False
         self.current_seq = seq
         self.mission_complete = False
+        self._hold_until_s = None
         self._send_mission_current()
         return True
 
@@ -540,6 +558,7 @@ class MavlinkVehicle:
     def _enter_mode(self, name: str) -> None:
         if name != self.mode and self.mode == "auto":
             self.vehicle.stop()
+            self._hold_until_s = None
         self.mode = name
         self._send_mission_current()
 
@@ -740,18 +759,34 @@ class MavlinkVehicle:
                 goal = Goal(east, north, depth, self._mission_speed)
                 if self.vehicle.goal != goal:
                     self.vehicle.go_to(goal)
-                if not self.vehicle.arrived:
-                    return
-                self._reach()
+                if self._hold_until_s is None:
+                    if not self.vehicle.arrived:
+                        return
+                    if item.param1 > 0:  # hold time: reached now, next item after the hold
+                        self._announce_reached(item.seq)
+                        self._hold_until_s = self.vehicle.state.time_s + item.param1
+                if self._hold_until_s is not None:
+                    if self.vehicle.state.time_s < self._hold_until_s - 1e-9:
+                        return
+                    self._hold_until_s = None
+                    self._advance()
+                else:
+                    self._reach()
             else:  # pragma: no cover - rejected at upload
                 self._reach()
             if self.mission_complete:
                 return
 
     def _reach(self) -> None:
-        seq = self.current_seq
+        self._announce_reached(self.current_seq)
+        self._advance()
+
+    def _announce_reached(self, seq: int) -> None:
         self.reached.append(seq)
         self._send(self._mav.mission_item_reached_encode(seq))
+
+    def _advance(self) -> None:
+        seq = self.current_seq
         if seq + 1 < len(self.mission):
             self.current_seq = seq + 1
         else:
@@ -770,11 +805,21 @@ def run_udp(
     period_s: float = 0.02,
     should_stop: Callable[[], bool] | None = None,
     clock: Callable[[], float] = time.monotonic,
+    loss: float = 0.0,
+    rng: random.Random | None = None,
 ) -> None:
     """Pump bytes between ``url`` (a pymavlink connection string) and ``vehicle`` in real time.
 
+    ``loss`` drops each datagram (both ways) with that probability, drawn from ``rng``.
     Returns when ``should_stop()`` is true (checked every ``period_s``); Ctrl-C propagates.
     """
+    if not 0.0 <= loss < 1.0:
+        raise ValueError(f"loss: {loss} is not in [0, 1)")
+    draw = rng if rng is not None else random.Random(0)
+
+    def lost() -> bool:
+        return loss > 0.0 and draw.random() < loss
+
     from pymavlink import mavutil
 
     conn = mavutil.mavlink_connection(url, source_system=vehicle.sysid, source_component=1)
@@ -792,11 +837,15 @@ def run_udp(
                     data = conn.recv()
                     if not data:
                         break
+                    if lost():
+                        continue
                     for frame in vehicle.receive(bytes(data), now):
-                        conn.write(frame)
+                        if not lost():
+                            conn.write(frame)
             if clock() >= next_tick:
                 for frame in vehicle.tick(clock() - start):
-                    conn.write(frame)
+                    if not lost():
+                        conn.write(frame)
                 next_tick = clock() + period_s
     finally:
         conn.close()
@@ -818,11 +867,17 @@ def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--time-scale", type=float, default=1.0, help="run the kinematics N x faster than real time"
     )
+    parser.add_argument(
+        "--loss", type=float, default=0.0, help="drop this fraction of datagrams, both ways"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the packet loss")
+    parser.add_argument("--signing-key", default=None, help="MAVLink 2 signing key, 64 hex digits")
     return parser.parse_args(argv)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parse_args(argv)
+    key = bytes.fromhex(args.signing_key) if args.signing_key else None
     speed = max(0.1, args.speed)
     spec = VehicleSpec(cruise_speed_mps=speed, max_speed_mps=max(speed, 2.5))
     vehicle = MavlinkVehicle(
@@ -836,9 +891,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             else M.MAV_AUTOPILOT_GENERIC
         ),
         time_scale=args.time_scale,
+        signing_key=key,
     )
     with contextlib.suppress(KeyboardInterrupt):
-        run_udp(args.url, vehicle)
+        run_udp(args.url, vehicle, loss=args.loss, rng=random.Random(args.seed))
     return 0
 
 

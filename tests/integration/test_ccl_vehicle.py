@@ -16,11 +16,11 @@ from typing import Any
 
 import pytest
 
+from d2caf.geo import EARTH_RADIUS_M, latlon_to_local, local_to_latlon
 from d2caf.transport import InMemoryTransport, MediumHub
 from d2caf_codecs.ccl import DepthCodec, ccl_message_set
 from d2caf_sitl.ccl_vehicle import CclVehicle, CclVehicleNode, attach_ccl_vehicle
 from d2caf_sitl.channel import AcousticChannel, ChannelConfig, RangeLoss
-from d2caf_sitl.geo import EARTH_RADIUS_M, latlon_to_local, local_to_latlon
 from d2caf_sitl.vehicle import Vehicle, VehicleState
 
 DATUM = (41.52, -70.67)  # off Woods Hole

@@ -18,7 +18,7 @@ os.environ["MAVLINK20"] = "1"
 
 from pymavlink.dialects.v20 import common as M
 
-from d2caf_sitl.geo import latlon_to_local, local_to_latlon
+from d2caf.geo import latlon_to_local, local_to_latlon
 from d2caf_sitl.mavlink_vehicle import MavlinkVehicle
 from d2caf_sitl.vehicle import Vehicle, VehicleSpec, VehicleState
 

@@ -1,11 +1,11 @@
-"""Local flat earth: east/north metres from a datum <-> latitude/longitude, for every vehicle stub.
+"""Local flat earth: east/north metres from the squad's datum <-> latitude/longitude.
 
-The simulator works in east/north metres; stubs that speak a protocol with latitude and
+d2caf works in east/north metres; adapters and stubs that speak a protocol with latitude and
 longitude (MAVLink, CCL) convert with an equirectangular projection about the scenario's datum on
 a sphere of radius :data:`EARTH_RADIUS_M` (the IUGG mean radius): ``lat = lat0 + north / R`` and
 ``lon = lon0 + east / (R cos lat0)`` (radians). Against a great circle on the same sphere it is
 off by about ``d**2 tan(lat0) / (2 R)`` metres at ``d`` metres from the datum: under 1 m within
-3 km at 45 degrees. One module, so that every stub puts the same point at the same position.
+3 km at 45 degrees. One module, so that every adapter and stub puts the same point at the same position.
 """
 
 from __future__ import annotations
