@@ -18,8 +18,7 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/d2caf spec list
-	$(BIN)/d2caf spec show d2caf.Status --bits
+	$(BIN)/d2caf sim --report out/report.json --plot out/plot.png
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

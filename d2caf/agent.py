@@ -14,7 +14,15 @@ from typing import Any
 
 from d2caf.adapter import TaskPhase, TaskProgress, VehicleAdapter
 from d2caf.errors import AdapterError, D2cafError
-from d2caf.tasks import FailReason, TaskDictionary, TaskId, TaskManager, Transition, time_of_day_s
+from d2caf.tasks import (
+    FailReason,
+    TaskDictionary,
+    TaskId,
+    TaskManager,
+    TaskState,
+    Transition,
+    time_of_day_s,
+)
 
 __all__ = ["Agent", "AgentStep"]
 
@@ -41,14 +49,19 @@ class Agent:
         dictionary: TaskDictionary,
         *,
         status_period_s: float = 60.0,
+        progress_step_pct: float = 25.0,
     ) -> None:
         self.name = name
         self.vehicle_id = vehicle_id
         self.adapter = adapter
         self.dictionary = dictionary
         self.status_period_s = status_period_s
+        self.progress_step_pct = progress_step_pct
+        """A TaskUpdate for progress goes out each time the task moves on by this much (the
+        Status carries the finer progress every status period: the link is tens of B/min)."""
         self._last_status_s: float | None = None
         self._reported: TaskProgress = TaskProgress()
+        self._resumed = False
 
     def capability_bits(self, now_s: float) -> int:
         names = [name for name in self.adapter.capabilities(now_s) if name in self.dictionary.names]
@@ -71,9 +84,18 @@ class Agent:
         self._reported = self.adapter.progress
         return [claim, start]
 
+    def stop(self, now_s: float, *, reason: str) -> None:
+        """Stop the vehicle's task on the allocator's word (yield, give up): the task's
+        transition was made by the allocation, so the stop is not reported again."""
+        self._reported = self.adapter.cancel(now_s, reason=reason)
+
     def step(self, now_s: float, tasks: TaskManager | None, squad_size: int) -> AgentStep:
         """Poll the vehicle; report its status when due and its task's progress when it moves."""
         out = AgentStep()
+        if not self._resumed:
+            self._resumed = True
+            if tasks is not None:
+                self._resume(tasks, now_s, out)
         progress = self.adapter.update(now_s)
         if tasks is not None and progress.task_id is not None:
             try:
@@ -87,6 +109,26 @@ class Agent:
             self._last_status_s = now_s
         return out
 
+    def _resume(self, tasks: TaskManager, now_s: float, out: AgentStep) -> None:
+        """After a restart: the task this vehicle held (from the world model) is taken up again
+        if the vehicle still does it; otherwise the adapter fails it, and the squad hears so."""
+        if self.adapter.busy:
+            return
+        held = [
+            task
+            for task in tasks.tasks.by_state(TaskState.ACTIVE)
+            if task.vehicle == self.vehicle_id
+        ]
+        for task in held[:1]:
+            try:
+                self.adapter.resume(
+                    task, now_s, progress_pct=task.progress_pct, started_s=task.updated_s
+                )
+            except D2cafError as exc:
+                out.errors.append(f"{self.name}: resuming task {task.id}: {exc}")
+            # as last reported: a resume that fails is then announced like any failure
+            self._reported = TaskProgress(task.id, TaskPhase.RUNNING, task.progress_pct)
+
     def _report(self, progress: TaskProgress, tasks: TaskManager, now_s: float) -> list[Transition]:
         previous, self._reported = self._reported, progress
         task_id = progress.task_id
@@ -98,10 +140,15 @@ class Agent:
             reason = progress.fail_code or FailReason.VEHICLE_FAULT
             return [tasks.fail(task_id, reason=reason, now_s=now_s, vehicle=self.vehicle_id)]
         if progress.phase is TaskPhase.STOPPED and previous.phase is TaskPhase.RUNNING:
+            held = tasks.get(task_id)
+            if held is None or held.vehicle != self.vehicle_id or held.state.terminal:
+                return []  # it was taken over or finished meanwhile: nothing of ours to abandon
+            if held.state not in (TaskState.CLAIMED, TaskState.ACTIVE):
+                return []
             return [tasks.abandon(task_id, now_s=now_s, vehicle=self.vehicle_id)]
         if (
             progress.phase is TaskPhase.RUNNING
-            and progress.progress_pct >= previous.progress_pct + 4
+            and progress.progress_pct >= previous.progress_pct + self.progress_step_pct
         ):
             return [
                 tasks.report_progress(

@@ -12,12 +12,15 @@ asyncio shell (:mod:`d2caf.runtime.runner`) and the simulator call the same ``st
 from __future__ import annotations
 
 import contextlib
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 from d2caf.adapter import VehicleAdapter
 from d2caf.agent import Agent
+from d2caf.allocation.base import Allocator
+from d2caf.allocation.binding import AgentAllocation
 from d2caf.coalition import Coalition
 from d2caf.codec import CodecRegistry, load_codec_set
 from d2caf.collaborators import CollaboratorChange, CollaboratorManager
@@ -36,6 +39,14 @@ __all__ = ["AppReport", "Application"]
 
 _REPLAY_SAVE_S = 10.0
 """How often the replay windows of the peers are saved (a crash may forget this much)."""
+
+_ALLOCATION_PERIOD_S = 10.0
+"""How often each agent's allocator decides (``allocator.period_s``)."""
+
+_OUTCOMES = frozenset({"done", "failed", "abandoned", "cancelled"})
+_REANNOUNCE_TIMES = 4
+"""An announced task or outcome goes out this many times in all (again after 1, 2, 4 status
+periods)."""
 
 _COUNTER_RESERVE = 64
 """Frame counters are persisted in blocks: a restart skips at most this many, never reuses one."""
@@ -64,6 +75,7 @@ class Application:
         collaborators: CollaboratorManager,
         coalition: Coalition,
         agents: Sequence[Agent] = (),
+        allocations: Sequence[AgentAllocation] = (),
     ) -> None:
         self.config = config
         self.id = config.id
@@ -74,7 +86,9 @@ class Application:
         self.collaborators = collaborators
         self.coalition = coalition
         self.agents = list(agents)
+        self.allocations = {allocation.agent.name: allocation for allocation in allocations}
         self._replay_saved_s: float | None = None
+        self._reannounce: dict[tuple[str, TaskId], tuple[float, int]] = {}
         self._closed = False
 
     # -- composition ------------------------------------------------------------------------------
@@ -135,10 +149,54 @@ class Application:
             member_timeout_s=config.coalition.member_timeout_s,
             max_sync_s=config.coalition.max_sync_s,
         )
-        agents = [
-            _agent(agent, dictionary, config, plugins, (adapters or {}).get(agent.name))
-            for agent in config.agents
-        ]
+        try:
+            allocator_factory: Any = None
+            allocator_params: dict[str, Any] = {}
+            period_s: Any = _ALLOCATION_PERIOD_S
+            if config.allocator is not None and dictionary is not None:
+                allocator_factory = plugins.load("allocators", config.allocator.kind)
+                allocator_params = dict(config.allocator.params)
+                period_s = allocator_params.pop("period_s", _ALLOCATION_PERIOD_S)
+                if (
+                    isinstance(period_s, bool)
+                    or not isinstance(period_s, int | float)
+                    or not 0 < period_s < math.inf
+                ):
+                    raise ConfigError(
+                        f"{config.source}: allocator.period_s: expected seconds > 0, got {period_s!r}"
+                    )
+                allocator_factory(
+                    allocator_params
+                )  # bad parameters fail before any vehicle link opens
+            agents = [
+                _agent(agent, dictionary, config, plugins, (adapters or {}).get(agent.name))
+                for agent in config.agents
+            ]
+            allocations = []
+            if allocator_factory is not None and dictionary is not None:
+                own = frozenset({config.id, *(agent.vehicle_id for agent in agents)})
+                for agent in agents:
+                    allocator = allocator_factory(allocator_params)
+                    if not isinstance(allocator, Allocator):
+                        raise PluginError(
+                            f"allocators plugin {config.allocator!r} did not give an Allocator"
+                        )
+                    allocations.append(
+                        AgentAllocation(
+                            agent,
+                            allocator,
+                            dictionary,
+                            announcement_period_s=config.status_period_s,
+                            alive_within_s=config.collaborators.stale_after_s,
+                            exclude=own,
+                            period_s=float(period_s),
+                        )
+                    )
+        except D2cafError:
+            for transport in built:
+                transport.close()
+            world.close()
+            raise
         app = cls(
             config,
             registry=registry,
@@ -148,6 +206,7 @@ class Application:
             collaborators=collaborators,
             coalition=coalition,
             agents=agents,
+            allocations=allocations,
         )
         app._restore()
         return app
@@ -179,14 +238,62 @@ class Application:
                 events.append(self._task_event(transition.task, now_s, self.id, agent.name))
                 outgoing.append((transition.key, transition.message))
             outgoing.extend(done.messages)
+            allocation = self.allocations.get(agent.name)
+            if allocation is not None and self.tasks is not None:
+                decided = allocation.step(self.tasks, self.collaborators, now_s)
+                report.errors.extend(decided.errors)
+                for transition in decided.transitions:
+                    events.append(self._task_event(transition.task, now_s, self.id, agent.name))
+                    outgoing.append((transition.key, transition.message))
         if events:
             report.recorded = self.world.record(events)  # durable before anything is sent
         for key, message in outgoing:
+            self._send(key, message, now_s, report)
+            self._note_outcome(key, message, now_s)
+        for key, message in self._reannouncements(now_s):
             self._send(key, message, now_s, report)
         for sync in self.coalition.step(now_s):
             self._send("d2caf.Sync", sync, now_s, report)
         self._save_replay_state(now_s)
         return report
+
+    def _note_outcome(self, key: str, message: Mapping[str, Any], now_s: float) -> None:
+        """A task created here, and an outcome announced here (done, failed, abandoned,
+        cancelled), are said again a few times at growing intervals: on a lossy broadcast link
+        one lost frame must not leave a peer without the task, or believing it is still being
+        worked (nothing else would ever tell it)."""
+        if key == "d2caf.TaskUpdate" and message.get("state") not in _OUTCOMES:
+            return
+        if key not in ("d2caf.TaskUpdate", "d2caf.Task"):
+            return
+        try:
+            task_id = TaskId.from_message(message["task_id"])
+        except (KeyError, TypeError, ValueError, D2cafError):
+            return
+        self._reannounce[(key, task_id)] = (now_s + self.config.status_period_s, 1)
+
+    def _reannouncements(self, now_s: float) -> list[tuple[str, dict[str, Any]]]:
+        if self.tasks is None or not self._reannounce:
+            return []
+        out: list[tuple[str, dict[str, Any]]] = []
+        for (key, task_id), (due_s, count) in list(self._reannounce.items()):
+            if due_s > now_s:
+                continue
+            message: dict[str, Any] | None
+            if key == "d2caf.Task":
+                task = self.tasks.get(task_id)
+                message = None if task is None else self.tasks.task_message(task_id)
+            else:
+                message = self.tasks.update_message(task_id)
+            if message is None or count >= _REANNOUNCE_TIMES:
+                del self._reannounce[(key, task_id)]
+                continue
+            out.append((key, message))
+            self._reannounce[(key, task_id)] = (
+                now_s + self.config.status_period_s * 2**count,
+                count + 1,
+            )
+        return out
 
     def _save_replay_state(self, now_s: float, *, every_s: float = _REPLAY_SAVE_S) -> None:
         # after a crash, frames heard since the last save could be replayed once: keep that short
@@ -280,6 +387,7 @@ class Application:
         # the world model first: a change is durable before it goes on the air
         self.world.record([self._task_event(transition.task, now_s, self.id, cause)])
         self.comms.send(transition.key, transition.message, now_s=now_s)
+        self._note_outcome(transition.key, transition.message, now_s)
         return transition.task
 
     # -- lifecycle ------------------------------------------------------------------------------

@@ -204,6 +204,22 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sim(args: argparse.Namespace) -> int:
+    from d2caf.plugins import registry
+
+    simulate = registry.load("simulators", args.simulator)
+    report = simulate(
+        args.scenario,
+        seed=args.seed,
+        allocator=args.allocator,
+        report_path=args.report,
+        plot_path=args.plot,
+        duration_s=args.duration,
+        quiet=args.quiet,
+    )
+    return 0 if report.get("mission_complete_s") is not None or args.duration else EXIT_ERROR
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="d2caf", description="Collaborative autonomy for unmanned maritime squads."
@@ -245,6 +261,19 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("config", help="the instance configuration (YAML)")
     run.add_argument("--duration", type=float, help="stop after this many seconds")
     run.set_defaults(handler=cmd_run)
+
+    sim = commands.add_parser(
+        "sim", help="run a simulated MCM mission (the default scenario unless one is given)"
+    )
+    sim.add_argument("scenario", nargs="?", help="a scenario YAML file")
+    sim.add_argument("--seed", type=int, help="random seed (default: the scenario's)")
+    sim.add_argument("--allocator", default="lalliance", help="allocators plugin key")
+    sim.add_argument("--report", metavar="FILE.json", help="write the report here")
+    sim.add_argument("--plot", metavar="FILE.png", help="draw tracks, contacts and tasks here")
+    sim.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    sim.add_argument("--quiet", action="store_true", help="no progress bar and no table")
+    sim.add_argument("--simulator", default="sitl", help=argparse.SUPPRESS)
+    sim.set_defaults(handler=cmd_sim)
 
     encode = with_spec(commands.add_parser("encode", help="JSON -> hex"))
     encode.add_argument("message")

@@ -212,7 +212,7 @@ class CclAdapter(VehicleAdapter):
         self.vehicle_node = vehicle_node
         self.datum_lat_deg = float(datum_lat_deg)
         self.datum_lon_deg = float(datum_lon_deg)
-        self.model = performance if performance is not None else PerformanceModel()
+        self.performance = performance if performance is not None else PerformanceModel()
         self.plan = plan if plan is not None else PlanParams()
         self.battery_wh = battery_wh
         self.home = (float(home_east_m), float(home_north_m))
@@ -225,10 +225,10 @@ class CclAdapter(VehicleAdapter):
         self.match_tolerance_m = match_tolerance_m
         self.step_overhead_s = state_period_s / 2.0 + 2.0 * one_way_delay_s
         """What each redirect adds to a task: the wait for a state, and the frames' travel."""
-        speed_code = round(self.model.cruise_speed_mps * 30.0)
+        speed_code = round(self.performance.cruise_speed_mps * 30.0)
         if not 1 <= speed_code <= _MAX_SPEED_CODE:
             raise ConfigError(
-                f"cruise_speed_mps: {self.model.cruise_speed_mps} m/s does not fit a CCL"
+                f"cruise_speed_mps: {self.performance.cruise_speed_mps} m/s does not fit a CCL"
                 f" speed code (up to {_MAX_SPEED_CODE / 30:.2f} m/s)"
             )
         self._speed_code = speed_code
@@ -269,13 +269,13 @@ class CclAdapter(VehicleAdapter):
         if self.battery_wh is not None and self._status is not None:
             energy_left_wh = self.battery_wh * self._status.energy_pct / 100.0
         predicted = predict_plan(
-            self._position(), waypoints, self.model, energy_left_wh=energy_left_wh
+            self._position(), waypoints, self.performance, energy_left_wh=energy_left_wh
         )
         overhead_s = self.step_overhead_s * len(steps)
         return replace(
             predicted,
             duration_s=predicted.duration_s + overhead_s,
-            energy_wh=predicted.energy_wh + overhead_s * self.model.hotel_w / 3600.0,
+            energy_wh=predicted.energy_wh + overhead_s * self.performance.hotel_w / 3600.0,
         )
 
     def start_task(self, task: Task, now_s: float) -> None:

@@ -138,7 +138,7 @@ def test_a_point_task_becomes_redirects_to_its_plan_waypoints() -> None:
     assert fields["transit_vertical_mode"] == "depth"
     assert fields["transit_depth_goal_m"] == pytest.approx(harness.plan.depth_m)
     assert fields["transit_thrust_mode"] == "meters_per_second"
-    assert fields["transit_speed_code"] == round(harness.model.cruise_speed_mps * 30)
+    assert fields["transit_speed_code"] == round(harness.performance.cruise_speed_mps * 30)
 
 
 def test_a_survey_is_one_redirect_whose_pattern_is_the_shared_plan() -> None:
@@ -498,7 +498,7 @@ def params(**overrides: Any) -> dict[str, Any]:
 def test_the_plugin_factory_builds_the_adapter_on_a_configured_transport() -> None:
     adapter = ccl_adapter(params(), vehicle_id=5, name="remus")
     assert adapter.capabilities(0.0) == frozenset({"reacquire", "identify"})
-    assert (adapter.vehicle_node, adapter.max_attempts, adapter.model.cruise_speed_mps) == (
+    assert (adapter.vehicle_node, adapter.max_attempts, adapter.performance.cruise_speed_mps) == (
         32,
         4,
         1.2,

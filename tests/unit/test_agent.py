@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -238,3 +239,44 @@ def test_a_stalled_task_fails_as_a_timeout() -> None:
     for second in range(1, 30):
         progress = adapter.update(float(second))
     assert progress.phase is TaskPhase.FAILED and progress.fail_code == FailReason.TIMEOUT
+
+
+def test_a_restarted_instance_takes_up_the_task_its_vehicle_still_flies(tmp_path: Path) -> None:
+    """The instance dies mid-task (no close); a new one on the same store and vehicle resumes."""
+    vehicle = Vehicle(VehicleSpec(cruise_speed_mps=2.0, max_speed_mps=2.5))
+
+    class SharedVehicleAdapter(GoToAdapter):
+        def __init__(self, params: Mapping[str, Any], *, vehicle_id: int, name: str) -> None:
+            super().__init__(params, vehicle_id=vehicle_id, name=name)
+            self.vehicle = vehicle  # the vehicle outlives the instance
+            self.clock_s = vehicle.state.time_s
+
+    registry = PluginRegistry()
+    registry.register("adapters", "goto", SharedVehicleAdapter, origin="test_agent")
+    document = copy.deepcopy(BASE)
+    document["instance"] = {"id": 1, "name": "n1"}
+    document["world"] = {"store": "sqlite", "path": str(tmp_path / "n1.sqlite")}
+    document["agents"] = [{"name": "auv", "vehicle_id": 1, "adapter": {"kind": "goto"}}]
+    config = parse_config(document, "n1.yaml", plugins=registry)
+    first = Application.build(
+        config, plugins=registry, transports={"acoustic": MediumHub(IdealMedium()).transport(1)}
+    )
+    task = first.inject_task("identify", 600.0, 0.0, now_s=0.0)
+    first.execute("auv", task.id, now_s=1.0)
+    run([first], 2.0, 100.0)
+    assert first.tasks is not None
+    held = first.tasks.get(task.id)
+    assert held is not None and held.state is TaskState.ACTIVE and held.progress_pct > 20
+    # no close: the process died; the vehicle flies on
+    second = Application.build(
+        config, plugins=registry, transports={"acoustic": MediumHub(IdealMedium()).transport(1)}
+    )
+    run([second], 101.0, 102.0)
+    adapter = second.agents[0].adapter
+    assert adapter.busy and adapter.progress.task_id == task.id
+    assert adapter.progress.progress_pct >= held.progress_pct
+    run([second], 103.0, 500.0)
+    assert second.tasks is not None
+    done = second.tasks.get(task.id)
+    assert done is not None and done.state is TaskState.DONE
+    second.close(501.0)

@@ -93,7 +93,7 @@ class CclHarness:
         self.plan = PlanParams(
             depth_m=5.0, inspect_box_m=20.0, reacquire_dwell_s=30.0, identify_hold_s=30.0
         )
-        self.model = PerformanceModel(cruise_speed_mps=1.5, hotel_w=15.0, propulsion_w=30.0)
+        self.performance = PerformanceModel(cruise_speed_mps=1.5, hotel_w=15.0, propulsion_w=30.0)
         self.now_s = 0.0
         self._tasks = TaskManager(MCM_TASKS, 1)
         self._channel: AcousticChannel | None = None
@@ -128,9 +128,9 @@ class CclHarness:
         channel.set_position(GATEWAY_NODE, 0.0, 0.0, 1.0)
         self._shared = SharedTransport(gateway)
         spec = VehicleSpec(
-            cruise_speed_mps=self.model.cruise_speed_mps,
-            hotel_w=self.model.hotel_w,
-            propulsion_w=self.model.propulsion_w,
+            cruise_speed_mps=self.performance.cruise_speed_mps,
+            hotel_w=self.performance.hotel_w,
+            propulsion_w=self.performance.propulsion_w,
             battery_wh=1000.0,
         )
         east, north = self.vehicle_start
@@ -184,7 +184,7 @@ class CclHarness:
             datum_lat_deg=DATUM[0],
             datum_lon_deg=DATUM[1],
             capabilities=("reacquire", "identify"),
-            performance=self.model,
+            performance=self.performance,
             plan=self.plan,
             battery_wh=1000.0,
             home_east_m=self.vehicle_start[0],

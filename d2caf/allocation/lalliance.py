@@ -1,0 +1,567 @@
+"""L-ALLIANCE (Parker 1998), the default allocator: motivation grows with impatience until a
+task's threshold is crossed; teammates heard on a task slow it down; a vehicle acquiesces when a
+teammate takes over a task it is slow at, or gives up after too long.
+
+For the own vehicle i and each task j, at every :meth:`LAllianceAllocator.decide`::
+
+    m_j(t) = [m_j(t-1) + impatience_j * dt] * sensory_feedback * activity_suppression
+             * impatience_reset * acquiescence          (rates per second, dt since last decide)
+
+- ``impatience``: min over teammates k heard on j within τ and on j for at most φ(k) of
+  ``δ_slow(k) = θ / task_time_i(k, j)``; otherwise ``δ_fast(j)``.
+- ``δ_fast``: task times mapped onto [min_delay, max_delay] (time to reach θ): tasks i does best
+  (its time, the teammates' availability included, is the smallest) on the lower half, longest
+  first; the others on the upper half, shortest first (Parker's L-ALLIANCE ordering).
+- ``impatience_reset``: 0 the first time a teammate is heard starting j.
+- ``sensory_feedback``: j needs doing (not done or cancelled), i can do its type, i's adapter
+  predicts it feasible. ``activity_suppression``: 0 while i is active on a task (one at a time).
+- ``acquiescence`` (the active task): 0 once active longer than ψ = task_time_i(i, j) with a
+  teammate heard on j within τ (yield), or longer than λ = lambda_factor·ψ (give up).
+- Activate j when ``m_j >= θ``.
+
+``task_time_i(k, j)``: with history, mean + one standard deviation of the last μ measured
+durations of k on j's type (or, when :meth:`observe_outcome` is given the prediction too, of the
+measured/predicted ratios, times the prediction: the task's geometry is kept); without history,
+the prediction (the own adapter's for i, plans-based for teammates, or the duration the
+announcer carried in its claim's ``remaining_s`` when longer) times ``1 + margin``. All windows
+are multiples of the link's announcement period. With no teammate heard within
+``alone_periods``, it degenerates to the :class:`~d2caf.allocation.solo.SoloScheduler`.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from d2caf.allocation.base import (
+    HELD_STATES,
+    AllocationView,
+    Allocator,
+    Decision,
+    DecisionKind,
+    Teammate,
+    check_params,
+    needs_doing,
+)
+from d2caf.allocation.planning import PlanVehicle, plan_routes
+from d2caf.allocation.solo import SoloScheduler, lost_claim
+from d2caf.allocation.trace import MotivationRecord
+from d2caf.errors import ConfigError
+from d2caf.tasks import Task, TaskId
+
+__all__ = ["LAllianceAllocator", "LAllianceParams", "lalliance_allocator"]
+
+
+@dataclass(frozen=True)
+class LAllianceParams:
+    """Parameters; windows are multiples of the announcement period P (``*_periods``)."""
+
+    theta: float = 1.0
+    """The activation threshold θ."""
+    tau_periods: float = 5.0
+    """τ_i: a teammate counts as on a task if heard on it within τ (5 P: at 50 % loss, five
+    announcements in a row are lost 3 % of the time)."""
+    alone_periods: float = 6.0
+    """No teammate heard within this: solo."""
+    min_delay_periods: float = 0.1
+    max_delay_periods: float = 3.0
+    """δ_fast maps task times onto [min_delay, max_delay] seconds to reach θ."""
+    warmup_periods: float = 1.0
+    """A vehicle that just started listens this long before it starts a task (it has heard
+    every teammate once, on a clean link)."""
+    mu: int = 5
+    """μ: how many past durations of (vehicle, task type) are learned from."""
+    margin: float = 0.25
+    """Slack on a predicted (not learned) task time."""
+    lambda_factor: float = 3.0
+    """λ = lambda_factor · ψ: give up a task active for longer."""
+    lookahead: bool = True
+    """Our twist: the tasks i "does best" are those the squad plan (every member runs
+    :func:`~d2caf.allocation.planning.plan_routes` on common knowledge) gives to i, first on its
+    route first; needs ``estimate`` and ``own_position`` in the view. False: Parker's rule."""
+    longest_first: bool = True
+    """Parker's order for the tasks i does best (longest first); False: shortest first."""
+    trace_records: int = 64
+
+    def __post_init__(self) -> None:
+        if self.min_delay_periods >= self.max_delay_periods:
+            raise ConfigError(
+                "allocator.max_delay_periods: must be > min_delay_periods "
+                f"({self.min_delay_periods:g}), got {self.max_delay_periods:g}"
+            )
+        if self.lambda_factor <= 1.0:
+            raise ConfigError(f"allocator.lambda_factor: must be > 1, got {self.lambda_factor:g}")
+
+
+@dataclass
+class _OnTask:
+    """Teammate k heard on task j: since when, last when, what it announced."""
+
+    first_s: float
+    last_s: float
+    expected_s: float | None
+
+
+class LAllianceAllocator(Allocator):
+    """L-ALLIANCE for one vehicle (see the module documentation)."""
+
+    key = "lalliance"
+
+    def __init__(self, params: LAllianceParams = LAllianceParams()) -> None:
+        super().__init__(trace_records=params.trace_records)
+        self.params = params
+        self.motivation: dict[TaskId, float] = {}
+        self._last_s: float | None = None
+        self._first_s: float | None = None
+        self._on: dict[tuple[int, TaskId], _OnTask] = {}
+        self._durations: dict[tuple[int, str], deque[float]] = {}
+        self._ratios: dict[tuple[int, str], deque[float]] = {}
+        self._expected: dict[TaskId, float] = {}  # own task: expected duration at start
+        self._solo = SoloScheduler(trace_records=params.trace_records)
+        self._solo.trace = self.trace  # one trace for both modes
+        self.solo_mode = False
+        self._plan_cache: tuple[Any, float, tuple[list[TaskId], dict[TaskId, float]]] | None = None
+
+    # -- learning ------------------------------------------------------------------------------
+    def observe_outcome(
+        self,
+        vehicle_id: int,
+        task_type: str,
+        duration_s: float,
+        *,
+        predicted_s: float | None = None,
+    ) -> None:
+        """Learn a measured duration of ``vehicle_id`` on a task of ``task_type`` (and its
+        ratio to ``predicted_s`` when given: then the task time keeps the geometry)."""
+        if not (math.isfinite(duration_s) and duration_s >= 0):
+            return
+        key = (vehicle_id, task_type)
+        self._durations.setdefault(key, deque(maxlen=self.params.mu)).append(duration_s)
+        if predicted_s is not None and predicted_s > 0 and math.isfinite(predicted_s):
+            ratios = self._ratios.setdefault(key, deque(maxlen=self.params.mu))
+            ratios.append(duration_s / predicted_s)
+
+    def task_time(self, vehicle_id: int, task: Task, predicted_s: float | None) -> float:
+        """task_time_i(k, j): learned mean + std of the last μ, else the prediction with margin."""
+        key = (vehicle_id, task.task_type)
+        ratios = self._ratios.get(key)
+        if ratios and predicted_s is not None and math.isfinite(predicted_s):
+            return predicted_s * _mean_plus_std(ratios)
+        durations = self._durations.get(key)
+        if durations:
+            return _mean_plus_std(durations)
+        if predicted_s is None or not math.isfinite(predicted_s):
+            return math.inf
+        return predicted_s * (1.0 + self.params.margin)
+
+    # -- deciding ------------------------------------------------------------------------------
+    def decide(self, view: AllocationView) -> list[Decision]:
+        p = self.params
+        period = view.announcement_period_s
+        now = view.now_s
+        dt = 0.0 if self._last_s is None else max(0.0, now - self._last_s)
+        self._last_s = now
+        if self._first_s is None:
+            self._first_s = now
+        tau = p.tau_periods * period
+        tasks = {t.id: t for t in view.tasks}
+        live = [
+            t
+            for t in view.teammates
+            if t.alive and now - t.last_heard_s <= p.alone_periods * period
+        ]
+        self._hear(view, tasks, tau)
+        # alone: only once the window has passed since this allocator first ran (a vehicle
+        # that just joined has not heard anyone yet)
+        if not live and now - self._first_s >= p.alone_periods * period:
+            if not self.solo_mode:
+                self.solo_mode = True
+                self._note_all(view, "solo", f"no teammate heard for {p.alone_periods:g} P")
+            self.motivation.clear()
+            return self._solo.decide_alone(view, live=())
+        if self.solo_mode:
+            self.solo_mode = False
+            ids = ", ".join(str(t.vehicle_id) for t in live)
+            self._note_all(view, "squad", f"teammates heard again ({ids}): L-ALLIANCE")
+
+        running = view.running_task
+        if running is not None:
+            return self._active(view, running, tasks, tau)
+        if now - self._first_s < p.warmup_periods * period:
+            dt = 0.0  # listening first: motivation grows once the warm-up is over
+        self._expected.clear()
+        return self._idle(view, tasks, live, tau, dt)
+
+    def _hear(self, view: AllocationView, tasks: Mapping[TaskId, Task], tau: float) -> None:
+        """Update who is heard on which task (Status current_task and held TaskUpdates)."""
+        now = view.now_s
+        seen: set[tuple[int, TaskId]] = set()
+        self._reset = set()
+        mates = {m.vehicle_id: m for m in view.teammates}
+        heard_by: dict[int, dict[TaskId, float]] = {}
+        for mate in view.teammates:
+            if mate.current_task is not None:
+                when = mate.status_s if mate.status_s is not None else mate.last_heard_s
+                heard_by.setdefault(mate.vehicle_id, {})[mate.current_task] = when
+        for task in tasks.values():
+            k = task.vehicle
+            if task.state not in HELD_STATES or k is None or k == view.vehicle_id:
+                continue
+            # its claim is hearing k on it, unless a later Status of k says otherwise
+            status_s = mates[k].status_s if k in mates else None
+            heard = heard_by.setdefault(k, {})
+            if task.id in heard or status_s is None or task.updated_s >= status_s:
+                heard[task.id] = max(heard.get(task.id, -math.inf), task.updated_s)
+        for k, heard in heard_by.items():
+            for task_id, heard_s in heard.items():
+                heard_task = tasks.get(task_id)
+                if heard_task is None or not needs_doing(heard_task):
+                    continue
+                key = (k, task_id)
+                seen.add(key)
+                record = self._on.get(key)
+                if record is None:
+                    self._on[key] = _OnTask(min(heard_s, now), heard_s, heard_task.remaining_s)
+                    self.trace.event(
+                        now, task_id, "reset", f"impatience reset: vehicle {k} heard starting it"
+                    )
+                    self._reset.add(task_id)  # impatience_reset = 0 at this update
+                else:
+                    record.last_s = max(record.last_s, heard_s)
+        for key in list(self._on):
+            if key not in seen:
+                del self._on[key]
+
+    def _active(
+        self, view: AllocationView, running: TaskId, tasks: Mapping[TaskId, Task], tau: float
+    ) -> list[Decision]:
+        now = view.now_s
+        task = tasks.get(running)
+        self.motivation.clear()  # activity suppression: every other motivation is 0
+        why = lost_claim(task, view.vehicle_id)
+        if why or task is None:
+            return [self._log(now, Decision(DecisionKind.YIELD, running, why or "unknown task"))]
+        started = view.own_progress.started_s
+        active_s = 0.0 if started is None else now - started
+        prediction = view.own_predictions.get(running)
+        if running not in self._expected:
+            # first seen running (restart): what is left now plus what was done
+            left = prediction.duration_s if prediction is not None else math.inf
+            self._expected[running] = left + active_s
+        psi = max(
+            self.task_time(view.vehicle_id, task, self._expected[running]),
+            self._expected[running],
+        )
+        lam = self.params.lambda_factor * psi
+        others = [
+            k
+            for (k, j), rec in self._on.items()
+            if j == running and now - rec.last_s <= tau and k != view.vehicle_id
+        ]
+        factors = {"sensory_feedback": 1, "activity_suppression": 1, "impatience_reset": 1}
+        if active_s > psi and others:
+            self._sample(now, running, 0.0, 0.0, "-", {**factors, "acquiescence": 0})
+            reason = (
+                f"acquiescence: active {active_s:.0f} s > ψ={psi:.0f} s and vehicle "
+                f"{min(others)} heard on it within τ={tau:.0f} s"
+            )
+            return [self._log(now, Decision(DecisionKind.YIELD, running, reason))]
+        if active_s > lam:
+            self._sample(now, running, 0.0, 0.0, "-", {**factors, "acquiescence": 0})
+            reason = f"acquiescence: active {active_s:.0f} s > λ={lam:.0f} s: giving up"
+            return [self._log(now, Decision(DecisionKind.GIVE_UP, running, reason))]
+        self._sample(now, running, self.params.theta, 0.0, "-", {**factors, "acquiescence": 1})
+        return [
+            Decision(
+                DecisionKind.KEEP,
+                running,
+                f"active {active_s:.0f} s, ψ={psi:.0f} s",
+                psi - active_s,
+            )
+        ]
+
+    def _idle(
+        self,
+        view: AllocationView,
+        tasks: Mapping[TaskId, Task],
+        live: list[Teammate],
+        tau: float,
+        dt: float,
+    ) -> list[Decision]:
+        p = self.params
+        now = view.now_s
+        me = view.vehicle_id
+        period = view.announcement_period_s
+        theta = p.theta
+        # sensory feedback: which tasks need doing and can be done by this vehicle
+        doable: dict[TaskId, float] = {}
+        for task in tasks.values():
+            prediction = view.own_predictions.get(task.id)
+            if (
+                needs_doing(task)
+                and task.task_type in view.capabilities
+                and prediction is not None
+                and prediction.feasible
+            ):
+                doable[task.id] = self.task_time(me, task, prediction.duration_s)
+        for task_id in list(self.motivation):
+            if task_id not in doable:
+                del self.motivation[task_id]
+        availability = {m.vehicle_id: self._availability(m, tasks, view) for m in live}
+        slow: dict[TaskId, tuple[float, int, str]] = {}
+        best: dict[TaskId, bool] = {}
+        for task_id, own_time in doable.items():
+            task = tasks[task_id]
+            rates = []
+            for (k, j), rec in self._on.items():
+                if j != task_id or now - rec.last_s > tau:
+                    continue
+                phi = self._phi(k, task, rec, view)
+                if now - rec.first_s <= phi:
+                    rates.append((theta / phi, k, f"slow(k={k})"))
+            if rates:
+                slow[task_id] = min(rates)
+                continue
+            rival = (math.inf, 64)
+            for mate in live:
+                k = mate.vehicle_id
+                prediction = view.teammate_predictions.get((k, task_id))
+                if k == me or prediction is None or not prediction.feasible:
+                    continue
+                mate_time = self.task_time(k, task, prediction.duration_s)
+                rival = min(rival, (availability[k] + mate_time, k))
+            best[task_id] = (own_time, me) < rival
+        route: list[TaskId] | None = None
+        waits: dict[TaskId, float] = {}
+        if p.lookahead:
+            planned = self._route(view, tasks, live, availability, tau)
+            if planned is not None:
+                route, waits = planned
+                best = {j: j in route for j in doable if j not in slow}
+        delays = self._fast_delays(doable, best, period, route)
+        expected: dict[TaskId, float] = {}  # others' planned tasks: seconds until done
+        for j, done_s in waits.items():
+            if j in delays and not best.get(j, True):
+                expected[j] = done_s
+                delays[j] = (p.min_delay_periods + p.max_delay_periods) / 2 * period
+        crossing: list[tuple[float, float, TaskId, str]] = []
+        for task_id in doable:
+            if task_id in slow:
+                rate, _, mode = slow[task_id]
+                note = "teammate on it"
+            elif expected.get(task_id, 0.0) > 0.0:
+                # the member the plan chose is expected to do it: no impatience until it is due
+                rate, mode = 0.0, "planned"
+                note = f"not best: planned for another, due in {expected[task_id]:.0f} s"
+            else:
+                rate = theta / delays[task_id]
+                mode = "fast"
+                note = f"{'best' if best[task_id] else 'not best'}, delay {delays[task_id]:.0f} s"
+            reset = 0 if task_id in self._reset else 1
+            m = (self.motivation.get(task_id, 0.0) + rate * dt) * reset
+            self.motivation[task_id] = m
+            factors = {
+                "sensory_feedback": 1,
+                "activity_suppression": 1,
+                "impatience_reset": reset,
+                "acquiescence": 1,
+            }
+            self._sample(now, task_id, m, rate, mode, factors, note)
+            if m >= theta:
+                crossing.append((-m, delays.get(task_id, math.inf), task_id, f"{mode}: {note}"))
+        if not crossing:
+            return []
+        crossing.sort()
+        neg_m, _, task_id, why = crossing[0]
+        task = tasks[task_id]
+        holder = ""
+        if task.state in HELD_STATES and task.vehicle != me:
+            on = self._on.get((task.vehicle, task_id)) if task.vehicle is not None else None
+            heard = "never heard on it" if on is None else f"last heard {now - on.last_s:.0f} s ago"
+            holder = f"; takeover from vehicle {task.vehicle} ({heard})"
+        prediction = view.own_predictions[task_id]
+        reason = f"m={-neg_m:.3f} >= θ={theta:g} ({why}){holder}"
+        self.motivation.clear()
+        self._expected[task_id] = prediction.duration_s
+        return [
+            self._log(now, Decision(DecisionKind.START, task_id, reason, prediction.duration_s))
+        ]
+
+    # -- pieces --------------------------------------------------------------------------------
+    def _mate_time(self, vehicle_id: int, task: Task, view: AllocationView) -> float:
+        prediction = view.teammate_predictions.get((vehicle_id, task.id))
+        if prediction is None or not prediction.feasible:
+            return math.inf
+        return self.task_time(vehicle_id, task, prediction.duration_s)
+
+    def _phi(self, k: int, task: Task, rec: _OnTask, view: AllocationView) -> float:
+        """φ(k) = task_time_i(k, j), never below what k announced (with the margin)."""
+        phi = self._mate_time(k, task, view)
+        if rec.expected_s is not None:
+            announced = rec.expected_s * (1.0 + self.params.margin)
+            phi = announced if not math.isfinite(phi) else max(phi, announced)
+        if not math.isfinite(phi):
+            phi = self.params.max_delay_periods * view.announcement_period_s
+        return max(phi, 1e-6)
+
+    def _availability(
+        self, mate: Teammate, tasks: Mapping[TaskId, Task], view: AllocationView
+    ) -> float:
+        """How long until a teammate is free: what is left of the task it is on."""
+        now = view.now_s
+        left = 0.0
+        for (k, j), rec in self._on.items():
+            if k != mate.vehicle_id:
+                continue
+            task = tasks.get(j)
+            if task is None:
+                continue
+            phi = self._phi(k, task, rec, view) / (1.0 + self.params.margin)
+            left = max(left, phi - (now - rec.first_s))
+        return left
+
+    def _route(
+        self,
+        view: AllocationView,
+        tasks: Mapping[TaskId, Task],
+        live: list[Teammate],
+        availability: Mapping[int, float],
+        tau: float,
+    ) -> tuple[list[TaskId], dict[TaskId, float]] | None:
+        """The own route in the squad plan every member computes from common knowledge, and
+        for every planned task how long until its member should be done with it (None: no
+        estimator or own position in the view: no lookahead)."""
+        estimate, position = view.estimate, view.own_position
+        if estimate is None or position is None:
+            return None
+        now, me = view.now_s, view.vehicle_id
+        committed: set[TaskId] = set()
+        starts: dict[int, tuple[float, float]] = {}
+        for (k, j), rec in self._on.items():
+            task = tasks.get(j)
+            if task is None or now - rec.last_s > tau:
+                continue
+            if now - rec.first_s <= self._phi(k, task, rec, view):
+                committed.add(j)
+                starts[k] = (task.east_m, task.north_m)  # it ends its task there
+        planned = [
+            t
+            for t in tasks.values()
+            if needs_doing(t) and t.id not in committed and t.id != view.running_task
+        ]
+        if not planned:
+            return [], {}
+        key = (
+            tuple((t.id, t.state, t.vehicle, t.epoch) for t in planned),
+            tuple((m.vehicle_id, starts.get(m.vehicle_id)) for m in live),
+        )
+        period = view.announcement_period_s
+        cached = self._plan_cache
+        if cached is not None and cached[0] == key and now - cached[1] < period:
+            return cached[2]
+        vehicles = [PlanVehicle(me, position[0], position[1])]
+        for mate in live:
+            east, north = starts.get(mate.vehicle_id, (mate.east_m, mate.north_m))
+            vehicles.append(
+                PlanVehicle(mate.vehicle_id, east, north, availability[mate.vehicle_id])
+            )
+
+        def leg(vehicle_id: int, east: float, north: float, index: int) -> float | None:
+            task = planned[index]
+            if vehicle_id == me:
+                if task.task_type not in view.capabilities:
+                    return None
+                own = view.own_predictions.get(task.id)
+                if (east, north) == position and own is not None:
+                    return own.duration_s if own.feasible else None
+            prediction = estimate(vehicle_id, east, north, task)
+            return prediction.duration_s if prediction.feasible else None
+
+        plan = plan_routes(vehicles, [(t.east_m, t.north_m) for t in planned], leg)
+        route = [planned[j].id for j in plan.routes.get(me, [])]
+        waits = {planned[j].id: end_s for j, end_s in plan.end_s.items()}
+        self._plan_cache = (key, now, (route, waits))
+        return route, waits
+
+    def _fast_delays(
+        self,
+        times: Mapping[TaskId, float],
+        best: Mapping[TaskId, bool],
+        period: float,
+        route: list[TaskId] | None = None,
+    ) -> dict[TaskId, float]:
+        """Seconds to reach θ: best tasks longest first on [min, mid] (with the lookahead: in
+        route order), others shortest first on [mid, max] (ties: by task id, so every vehicle
+        orders alike)."""
+        lo = self.params.min_delay_periods * period
+        hi = self.params.max_delay_periods * period
+        mid = (lo + hi) / 2.0
+        out: dict[TaskId, float] = {}
+        if route is not None:
+            mine = [j for j in route if j in times and best.get(j)]
+            for place, j in enumerate(mine):
+                out[j] = lo + (mid - lo) * place / max(1, len(mine) - 1)
+        for is_best in (True, False):
+            group = {j: t for j, t in times.items() if best.get(j) is is_best}
+            finite = [t for t in group.values() if math.isfinite(t)]
+            t_min, t_max = (min(finite), max(finite)) if finite else (0.0, 0.0)
+            span = t_max - t_min
+            for j, t in group.items():
+                if j in out:
+                    continue
+                x = 0.5 if span <= 0 or not math.isfinite(t) else (t - t_min) / span
+                if is_best:
+                    x = 1.0 - x if self.params.longest_first else x
+                    out[j] = lo + (mid - lo) * x  # longest first (Parker)
+                else:
+                    out[j] = mid + (hi - mid) * x  # shortest first
+        return out
+
+    def _sample(
+        self,
+        now: float,
+        task_id: TaskId,
+        m: float,
+        rate: float,
+        mode: str,
+        factors: Mapping[str, int],
+        note: str = "",
+    ) -> None:
+        self.trace.record(MotivationRecord(now, task_id, m, rate, mode, dict(factors), note))
+
+    def _note_all(self, view: AllocationView, kind: str, reason: str) -> None:
+        for task in view.tasks:
+            if needs_doing(task) and task.task_type in view.capabilities:
+                self.trace.event(view.now_s, task.id, kind, reason)
+
+
+def _mean_plus_std(values: deque[float]) -> float:
+    mean = statistics.fmean(values)
+    std = statistics.pstdev(values) if len(values) > 1 else 0.0
+    return mean + std
+
+
+def lalliance_allocator(params: Mapping[str, Any]) -> LAllianceAllocator:
+    """Plugin ``lalliance``: params are :class:`LAllianceParams` fields (names as there)."""
+    check = check_params(params)
+    d = LAllianceParams()
+    built = LAllianceParams(
+        theta=check.number("theta", d.theta, positive=True),
+        tau_periods=check.number("tau_periods", d.tau_periods, positive=True),
+        alone_periods=check.number("alone_periods", d.alone_periods, positive=True),
+        warmup_periods=check.number("warmup_periods", d.warmup_periods, minimum=0.0),
+        min_delay_periods=check.number("min_delay_periods", d.min_delay_periods, positive=True),
+        max_delay_periods=check.number("max_delay_periods", d.max_delay_periods, positive=True),
+        mu=check.integer("mu", d.mu),
+        margin=check.number("margin", d.margin, minimum=0.0),
+        lambda_factor=check.number("lambda_factor", d.lambda_factor, positive=True),
+        trace_records=check.integer("trace_records", d.trace_records),
+        lookahead=check.flag("lookahead", d.lookahead),
+        longest_first=check.flag("longest_first", d.longest_first),
+    )
+    check.done()
+    return LAllianceAllocator(built)

@@ -1,0 +1,365 @@
+"""The oracle (benchmarks only): the centralised optimum with full knowledge, for small instances.
+
+:func:`solve_makespan` minimises the makespan (the time the last vehicle finishes its route) of
+vehicles with start positions and speeds doing tasks with positions, work durations and
+capability requirements, as a MILP on HiGHS (``scipy.optimize.milp``)::
+
+    variables  y[v,j]  v does j            x[v,a,j]  v goes from a (its start or task a) to j
+               c[j]    j's completion      C         the makespan
+    min C  s.t.  sum_v y[v,j] = 1                          every task once, by a capable vehicle
+                 x[v,s,j] + sum_a x[v,a,j] = y[v,j]        one way into each task v does
+                 sum_k x[v,j,k] <= y[v,j], sum_j x[v,s,j] <= 1   one way out, one route each
+                 c[j] >= T[v,s,j] x[v,s,j]                 time from the start
+                 c[j] >= c[a] + T[v,a,j] - UB (1 - x[v,a,j])   time-based precedence (no subtours)
+                 C >= c[j],  C >= sum x[v,a,j] T[v,a,j]    the route load bounds C (a tighter LP)
+
+``T[v,a,j]`` = travel from a to j at v's speed plus v's work on j; ``UB`` is the makespan of a
+greedy solution, which also bounds ``c``. 4 vehicles x 10 tasks solve in seconds.
+:class:`OracleAllocator` follows a plan computed at t = 0 (one route per vehicle).
+
+scipy is a dev dependency: it is imported when a plan is solved; without it, ``PluginError``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from d2caf.allocation.base import (
+    HELD_STATES,
+    AllocationView,
+    Allocator,
+    Decision,
+    DecisionKind,
+    check_params,
+    needs_doing,
+)
+from d2caf.allocation.solo import lost_claim
+from d2caf.errors import ConfigError, PluginError, UsageError
+from d2caf.tasks import TaskId
+
+__all__ = [
+    "OracleAllocator",
+    "OraclePlan",
+    "OracleTask",
+    "OracleVehicle",
+    "brute_force_makespan",
+    "oracle_allocator",
+    "route_times",
+    "solve_makespan",
+]
+
+
+@dataclass(frozen=True)
+class OracleVehicle:
+    vehicle_id: int
+    east_m: float
+    north_m: float
+    speed_mps: float
+    capabilities: frozenset[str]
+
+
+@dataclass(frozen=True)
+class OracleTask:
+    """A task: ``work_s`` once there, for every vehicle or per vehicle id (missing: cannot)."""
+
+    task_id: TaskId
+    task_type: str
+    east_m: float
+    north_m: float
+    work_s: float | Mapping[int, float]
+
+    def work_for(self, vehicle: OracleVehicle) -> float | None:
+        if self.task_type not in vehicle.capabilities:
+            return None
+        if isinstance(self.work_s, Mapping):
+            return self.work_s.get(vehicle.vehicle_id)
+        return float(self.work_s)
+
+
+@dataclass(frozen=True)
+class OraclePlan:
+    """Per vehicle its ordered tasks; the makespan; whether HiGHS proved it optimal."""
+
+    routes: Mapping[int, tuple[TaskId, ...]]
+    makespan_s: float
+    optimal: bool
+    mip_gap: float
+    message: str = ""
+
+
+def _leg_s(v: OracleVehicle, east: float, north: float, task: OracleTask) -> float | None:
+    work = task.work_for(v)
+    if work is None:
+        return None
+    return math.hypot(task.east_m - east, task.north_m - north) / v.speed_mps + work
+
+
+def route_times(
+    vehicles: Sequence[OracleVehicle],
+    tasks: Sequence[OracleTask],
+    routes: Mapping[int, Sequence[TaskId]],
+) -> dict[int, float]:
+    """How long each vehicle's route takes (``UsageError`` if a vehicle cannot do a task)."""
+    by_id = {t.task_id: t for t in tasks}
+    out: dict[int, float] = {}
+    for v in vehicles:
+        east, north, total = v.east_m, v.north_m, 0.0
+        for task_id in routes.get(v.vehicle_id, ()):
+            task = by_id[task_id]
+            leg = _leg_s(v, east, north, task)
+            if leg is None:
+                raise UsageError(f"vehicle {v.vehicle_id} cannot do task {task_id}")
+            total += leg
+            east, north = task.east_m, task.north_m
+        out[v.vehicle_id] = total
+    return out
+
+
+def _greedy(
+    vehicles: Sequence[OracleVehicle], tasks: Sequence[OracleTask]
+) -> dict[int, list[TaskId]]:
+    """Min-min: repeatedly append the (vehicle, task) that finishes earliest."""
+    routes: dict[int, list[TaskId]] = {v.vehicle_id: [] for v in vehicles}
+    state = {v.vehicle_id: (v.east_m, v.north_m, 0.0) for v in vehicles}
+    left = list(tasks)
+    while left:
+        best: tuple[float, int, int] | None = None
+        for index, task in enumerate(left):
+            for v in vehicles:
+                east, north, busy = state[v.vehicle_id]
+                leg = _leg_s(v, east, north, task)
+                if leg is not None and (best is None or (busy + leg, v.vehicle_id) < best[:2]):
+                    best = (busy + leg, v.vehicle_id, index)
+        if best is None:
+            names = ", ".join(str(t.task_id) for t in left)
+            raise UsageError(f"no vehicle can do task(s) {names}")
+        finish, vehicle_id, index = best
+        task = left.pop(index)
+        routes[vehicle_id].append(task.task_id)
+        state[vehicle_id] = (task.east_m, task.north_m, finish)
+    return routes
+
+
+def solve_makespan(
+    vehicles: Sequence[OracleVehicle],
+    tasks: Sequence[OracleTask],
+    *,
+    time_limit_s: float = 60.0,
+    mip_rel_gap: float = 1e-6,
+) -> OraclePlan:
+    """The routes of minimum makespan (see the module documentation)."""
+    try:
+        import numpy as np
+        from scipy.optimize import (
+            Bounds,
+            LinearConstraint,
+            milp,
+        )
+    except ImportError as exc:  # pragma: no cover - scipy is a dev dependency
+        raise PluginError(
+            "the oracle allocator needs scipy (a dev dependency): pip install scipy"
+        ) from exc
+    if not tasks:
+        return OraclePlan({v.vehicle_id: () for v in vehicles}, 0.0, True, 0.0, "no task")
+    greedy = _greedy(vehicles, tasks)
+    upper = max(route_times(vehicles, tasks, greedy).values())
+    n = len(tasks)
+    index: dict[tuple[Any, ...], int] = {}
+    cost: dict[int, float] = {}  # arc variable -> T
+
+    def var(key: tuple[Any, ...]) -> int:
+        if key not in index:
+            index[key] = len(index)
+        return index[key]
+
+    capable: dict[int, list[int]] = {}
+    for vi, v in enumerate(vehicles):
+        capable[vi] = [j for j, t in enumerate(tasks) if t.work_for(v) is not None]
+        for j in capable[vi]:
+            var(("y", vi, j))
+            leg = _leg_s(v, v.east_m, v.north_m, tasks[j])
+            assert leg is not None
+            cost[var(("x", vi, -1, j))] = leg
+            for a in capable[vi]:
+                if a != j:
+                    leg = _leg_s(v, tasks[a].east_m, tasks[a].north_m, tasks[j])
+                    assert leg is not None
+                    cost[var(("x", vi, a, j))] = leg
+    c0 = len(index)
+    for j in range(n):
+        index[("c", j)] = c0 + j
+    makespan = c0 + n
+    count = makespan + 1
+    rows: list[tuple[dict[int, float], float, float]] = []
+    for j in range(n):
+        coeffs = {index[("y", vi, j)]: 1.0 for vi in capable if j in capable[vi]}
+        if not coeffs:
+            raise UsageError(f"no vehicle can do task {tasks[j].task_id}")
+        rows.append((coeffs, 1.0, 1.0))
+    for vi, doable in capable.items():
+        rows.append(({index[("x", vi, -1, j)]: 1.0 for j in doable}, -math.inf, 1.0))
+        load: dict[int, float] = {makespan: 1.0}
+        for j in doable:
+            into = {index[("x", vi, a, j)]: 1.0 for a in [-1, *doable] if a != j}
+            into[index[("y", vi, j)]] = -1.0
+            rows.append((into, 0.0, 0.0))
+            out = {index[("x", vi, j, k)]: 1.0 for k in doable if k != j}
+            out[index[("y", vi, j)]] = -1.0
+            rows.append((out, -math.inf, 0.0))
+            start = index[("x", vi, -1, j)]
+            rows.append(({index[("c", j)]: 1.0, start: -cost[start]}, 0.0, math.inf))
+            load[start] = -cost[start]
+            for a in doable:
+                if a == j:
+                    continue
+                arc = index[("x", vi, a, j)]
+                load[arc] = -cost[arc]
+                rows.append(
+                    (
+                        {index[("c", j)]: 1.0, index[("c", a)]: -1.0, arc: -(cost[arc] + upper)},
+                        -upper,
+                        math.inf,
+                    )
+                )
+        rows.append((load, 0.0, math.inf))
+    for j in range(n):
+        rows.append(({makespan: 1.0, index[("c", j)]: -1.0}, 0.0, math.inf))
+    matrix = np.zeros((len(rows), count))
+    lower = np.empty(len(rows))
+    upper_row = np.empty(len(rows))
+    for r, (coeffs, lo, hi) in enumerate(rows):
+        for column, value in coeffs.items():
+            matrix[r, column] = value
+        lower[r], upper_row[r] = lo, hi
+    objective = np.zeros(count)
+    objective[makespan] = 1.0
+    integrality = np.zeros(count)
+    integrality[:c0] = 1
+    var_hi = np.full(count, upper)
+    var_hi[:c0] = 1.0
+    result = milp(
+        objective,
+        constraints=LinearConstraint(matrix, lower, upper_row),
+        integrality=integrality,
+        bounds=Bounds(np.zeros(count), var_hi),
+        options={"time_limit": time_limit_s, "mip_rel_gap": mip_rel_gap, "disp": False},
+    )
+    if result.x is None:  # time out with no incumbent: the greedy plan stands
+        routes = {v.vehicle_id: tuple(greedy[v.vehicle_id]) for v in vehicles}
+        return OraclePlan(routes, upper, False, math.inf, str(result.message))
+    solution = result.x
+    routes = {}
+    for vi, v in enumerate(vehicles):
+        order: list[int] = []
+        here = -1
+        while True:
+            following = [
+                j
+                for j in capable[vi]
+                if j != here and j not in order and solution[index[("x", vi, here, j)]] > 0.5
+            ]
+            if not following:
+                break
+            here = following[0]
+            order.append(here)
+        routes[v.vehicle_id] = tuple(tasks[j].task_id for j in order)
+    makespan_s = max(route_times(vehicles, tasks, routes).values())
+    gap = float(getattr(result, "mip_gap", 0.0) or 0.0)
+    optimal = result.status == 0
+    return OraclePlan(routes, makespan_s, optimal, gap, str(result.message))
+
+
+def brute_force_makespan(
+    vehicles: Sequence[OracleVehicle], tasks: Sequence[OracleTask]
+) -> tuple[float, dict[int, tuple[TaskId, ...]]]:
+    """Exhaustive search (every assignment, every order): for checking tiny instances."""
+    best: tuple[float, dict[int, tuple[TaskId, ...]]] = (math.inf, {})
+    for assignment in itertools.product(range(len(vehicles)), repeat=len(tasks)):
+        if any(tasks[j].work_for(vehicles[vi]) is None for j, vi in enumerate(assignment)):
+            continue
+        routes: dict[int, tuple[TaskId, ...]] = {}
+        worst = 0.0
+        for vi, v in enumerate(vehicles):
+            mine = [tasks[j] for j, a in enumerate(assignment) if a == vi]
+            fastest: tuple[float, tuple[TaskId, ...]] = (math.inf, ())
+            for order in itertools.permutations(mine):
+                ids = tuple(t.task_id for t in order)
+                fastest = min(
+                    fastest, (route_times([v], tasks, {v.vehicle_id: ids})[v.vehicle_id], ids)
+                )
+            routes[v.vehicle_id] = fastest[1]
+            worst = max(worst, fastest[0])
+        if worst < best[0]:
+            best = (worst, routes)
+    return best
+
+
+class OracleAllocator(Allocator):
+    """Follows a precomputed plan: starts the next task of its vehicle's route that still needs
+    doing (skipping those another vehicle holds), keeps it until done."""
+
+    key = "oracle"
+
+    def __init__(self, routes: Mapping[int, Sequence[TaskId]] | None = None) -> None:
+        super().__init__()
+        self.routes: dict[int, tuple[TaskId, ...]] = {}
+        if routes is not None:
+            self.set_plan(routes)
+
+    def set_plan(self, routes: Mapping[int, Sequence[TaskId]] | OraclePlan) -> None:
+        """Give the plan (an :class:`OraclePlan` or routes per vehicle id)."""
+        if isinstance(routes, OraclePlan):
+            routes = routes.routes
+        self.routes = {int(k): tuple(v) for k, v in routes.items()}
+
+    def decide(self, view: AllocationView) -> list[Decision]:
+        now = view.now_s
+        running = view.running_task
+        if running is not None:
+            why = lost_claim(view.task(running), view.vehicle_id)
+            if why:
+                return [self._log(now, Decision(DecisionKind.YIELD, running, why))]
+            return [Decision(DecisionKind.KEEP, running, "oracle: following the plan")]
+        route = self.routes.get(view.vehicle_id, ())
+        for position, task_id in enumerate(route):
+            task = view.task(task_id)
+            if task is None or not needs_doing(task):
+                continue
+            if task.state in HELD_STATES and task.vehicle != view.vehicle_id:
+                continue
+            prediction = view.own_predictions.get(task_id)
+            expected = prediction.duration_s if prediction is not None else None
+            reason = f"oracle: task {position + 1} of {len(route)} in the plan"
+            return [self._log(now, Decision(DecisionKind.START, task_id, reason, expected))]
+        return []
+
+
+def oracle_allocator(params: Mapping[str, Any]) -> OracleAllocator:
+    """Plugin ``oracle`` (benchmarks only). Params: ``routes``: {vehicle id: ["creator/seq",
+    ...]} (optional: the benchmark may call :meth:`OracleAllocator.set_plan` after solving)."""
+    check = check_params(params)
+    check.used.add("routes")
+    raw = params.get("routes", {})
+    check.done()
+    if not isinstance(raw, Mapping):
+        raise ConfigError(
+            f"allocator.routes: expected a mapping vehicle id -> task ids, got {raw!r}"
+        )
+    routes: dict[int, list[TaskId]] = {}
+    for key, ids in raw.items():
+        where = f"allocator.routes.{key}"
+        try:
+            vehicle = int(key)
+        except (TypeError, ValueError):
+            raise ConfigError(f"{where}: a vehicle id must be an integer") from None
+        if isinstance(ids, str) or not isinstance(ids, Sequence):
+            raise ConfigError(f"{where}: expected a list of task ids 'creator/sequence'")
+        try:
+            routes[vehicle] = [TaskId.parse(str(item)) for item in ids]
+        except UsageError as exc:
+            raise ConfigError(f"{where}: {exc}") from None
+    return OracleAllocator(routes)

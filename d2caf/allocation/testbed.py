@@ -1,0 +1,465 @@
+"""A small multi-agent testbed for allocators: point vehicles, real TaskManagers, real messages.
+
+N vehicles move as points at their cruise speed. Each has its own :class:`~d2caf.tasks.TaskManager`,
+:class:`~d2caf.collaborators.CollaboratorManager` and allocator, and they exchange the real
+``d2caf.Task`` / ``d2caf.TaskUpdate`` dicts (``TaskManager`` transitions and ``update_message``,
+merged with ``merge_update`` on the others) and a ``d2caf.Status``-shaped dict, over a broadcast
+medium with a fixed delay, independent per-receiver loss (seeded) and an optional blackout.
+Time advances in discrete steps. A task's real duration is its :mod:`d2caf.plans` prediction
+(transit at cruise speed, then the plan's work), optionally with seeded noise on the work.
+
+Measured: makespan (the last task done), tasks completed, duplicate effort (vehicle-seconds spent
+on a task while another vehicle also works on it, transit included), messages sent and lost.
+No wall clock; everything follows from the arguments and the seed.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import random
+from collections import deque
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from d2caf.adapter import Prediction, TaskPhase, TaskProgress
+from d2caf.allocation.base import (
+    DEFAULT_PLAN,
+    HELD_STATES,
+    AllocationView,
+    Allocator,
+    DecisionKind,
+    plans_estimator,
+    prepare,
+    teammate_predictions,
+    teammates_from,
+)
+from d2caf.allocation.oracle import OracleTask, OracleVehicle
+from d2caf.collaborators import CollaboratorManager
+from d2caf.errors import UsageError
+from d2caf.mcm import MCM_TASKS
+from d2caf.plans import PerformanceModel, PlanParams, predict_task
+from d2caf.tasks import (
+    TASK_UPDATE_KEY,
+    Change,
+    Task,
+    TaskId,
+    TaskManager,
+    TaskState,
+    Transition,
+)
+
+__all__ = [
+    "SimTask",
+    "SimVehicle",
+    "TestbedResult",
+    "oracle_instance",
+    "run_testbed",
+    "task_ids",
+    "work_time_s",
+]
+
+_OPERATOR = 0
+_STATUS_KEY = "d2caf.Status"
+_MESSAGE_BYTES = {"d2caf.Status": 16, "d2caf.Task": 14, TASK_UPDATE_KEY: 6}
+
+
+@dataclass(frozen=True)
+class SimVehicle:
+    """A point vehicle: id (1..63), start position, cruise speed, the task types it can do."""
+
+    vehicle_id: int
+    east_m: float
+    north_m: float
+    speed_mps: float
+    capabilities: frozenset[str]
+
+    @property
+    def model(self) -> PerformanceModel:
+        return PerformanceModel(cruise_speed_mps=self.speed_mps)
+
+
+@dataclass(frozen=True)
+class SimTask:
+    """A point task of the MCM dictionary (reacquire, identify, neutralize)."""
+
+    task_type: str
+    east_m: float
+    north_m: float
+    priority: int = 0
+
+
+def work_time_s(task: Task, vehicle: SimVehicle, plan_params: PlanParams = DEFAULT_PLAN) -> float:
+    """The plan's duration once at the task (its path starts and ends at the task's point)."""
+    return predict_task(task, (task.east_m, task.north_m), vehicle.model, plan_params).duration_s
+
+
+def task_ids(tasks: Sequence[SimTask]) -> list[TaskId]:
+    """The ids the testbed gives its tasks (created in order by instance 0)."""
+    return [TaskId(_OPERATOR, sequence) for sequence in range(len(tasks))]
+
+
+def oracle_instance(
+    vehicles: Sequence[SimVehicle],
+    tasks: Sequence[SimTask],
+    plan_params: PlanParams = DEFAULT_PLAN,
+) -> tuple[list[OracleVehicle], list[OracleTask]]:
+    """The same instance for :func:`~d2caf.allocation.oracle.solve_makespan`."""
+    operator = TaskManager(MCM_TASKS, _OPERATOR)
+    oracle_vehicles = [
+        OracleVehicle(v.vehicle_id, v.east_m, v.north_m, v.speed_mps, v.capabilities)
+        for v in vehicles
+    ]
+    oracle_tasks = []
+    for spec in tasks:
+        task = operator.create(spec.task_type, spec.east_m, spec.north_m, now_s=0.0).task
+        work = {
+            v.vehicle_id: work_time_s(task, v, plan_params)
+            for v in vehicles
+            if spec.task_type in v.capabilities
+        }
+        oracle_tasks.append(OracleTask(task.id, task.task_type, task.east_m, task.north_m, work))
+    return oracle_vehicles, oracle_tasks
+
+
+@dataclass
+class TestbedResult:
+    """What one run measured."""
+
+    makespan_s: float | None
+    """When the last task was done (None: not every task was)."""
+    completed: int
+    total: int
+    duplicate_effort_s: float
+    """Vehicle-seconds spent on a task another vehicle worked on at the same time."""
+    vehicle_time_s: float
+    """Vehicles x makespan (or x the time simulated, if not finished)."""
+    messages_sent: int
+    deliveries_lost: int
+    bytes_sent: int
+    done_by: dict[TaskId, int] = field(default_factory=dict)
+    allocators: dict[int, Allocator] = field(default_factory=dict)
+
+    @property
+    def duplicate_fraction(self) -> float:
+        return self.duplicate_effort_s / self.vehicle_time_s if self.vehicle_time_s else 0.0
+
+
+@dataclass
+class _Agent:
+    spec: SimVehicle
+    tasks: TaskManager
+    collaborators: CollaboratorManager
+    allocator: Allocator
+    east_m: float
+    north_m: float
+    next_status_s: float
+    running: TaskId | None = None
+    started_s: float = 0.0
+    work_left_s: float = 0.0
+    predicted_s: float = 0.0
+    recent: deque[TaskId] = field(default_factory=lambda: deque(maxlen=2))
+    seen_held: dict[tuple[int, TaskId], tuple[float, float]] = field(default_factory=dict)
+
+
+class _Medium:
+    """Broadcast with a fixed delay, per-receiver loss and an optional blackout (seeded)."""
+
+    def __init__(
+        self, rng: random.Random, loss: float, delay_s: float, blackout: tuple[float, float] | None
+    ):
+        self.rng, self.loss, self.delay_s, self.blackout = rng, loss, delay_s, blackout
+        self.queue: list[tuple[float, int, int, int, str, dict[str, Any]]] = []
+        self.sent = self.lost = self.bytes = 0
+        self._order = 0
+
+    def broadcast(
+        self, now_s: float, source: int, key: str, message: dict[str, Any], receivers: list[int]
+    ) -> None:
+        self.sent += 1
+        self.bytes += _MESSAGE_BYTES.get(key, 8)
+        dark = self.blackout is not None and self.blackout[0] <= now_s < self.blackout[1]
+        for receiver in receivers:
+            if receiver == source:
+                continue
+            if dark or self.rng.random() < self.loss:
+                self.lost += 1
+                continue
+            self._order += 1
+            heapq.heappush(
+                self.queue, (now_s + self.delay_s, self._order, source, receiver, key, message)
+            )
+
+    def due(self, now_s: float) -> list[tuple[int, int, str, dict[str, Any]]]:
+        out = []
+        while self.queue and self.queue[0][0] <= now_s:
+            _, _, source, receiver, key, message = heapq.heappop(self.queue)
+            out.append((source, receiver, key, message))
+        return out
+
+
+def run_testbed(
+    vehicles: Sequence[SimVehicle],
+    tasks: Sequence[SimTask],
+    allocator_for: Callable[[SimVehicle], Allocator],
+    *,
+    loss: float = 0.0,
+    delay_s: float = 2.0,
+    announcement_period_s: float = 60.0,
+    step_s: float = 5.0,
+    seed: int = 0,
+    max_time_s: float = 50_000.0,
+    work_noise: float = 0.0,
+    blackout: tuple[float, float] | None = None,
+    plan_params: PlanParams = DEFAULT_PLAN,
+) -> TestbedResult:
+    """Run the squad until every task is done or ``max_time_s``; see the module documentation.
+
+    ``work_noise``: the real work time is the planned one times a uniform factor in
+    [1 - noise, 1 + noise]. ``blackout``: (start_s, end_s) in which every delivery is lost.
+    """
+    if not 0.0 <= loss <= 1.0:
+        raise UsageError(f"loss must be in [0, 1], got {loss}")
+    if step_s <= 0 or announcement_period_s <= 0:
+        raise UsageError("step_s and announcement_period_s must be > 0")
+    ids = [v.vehicle_id for v in vehicles]
+    if len(set(ids)) != len(ids) or any(not 1 <= i <= 63 for i in ids):
+        raise UsageError(f"vehicle ids must be distinct and in 1..63, got {ids}")
+    rng = random.Random(seed)
+    medium = _Medium(random.Random(rng.random()), loss, delay_s, blackout)
+    operator = TaskManager(MCM_TASKS, _OPERATOR)
+    created = [
+        operator.create(t.task_type, t.east_m, t.north_m, now_s=0.0, priority=t.priority)
+        for t in tasks
+    ]
+    period = announcement_period_s
+    models = {v.vehicle_id: v.model for v in vehicles}
+    estimator = plans_estimator(
+        models,
+        capabilities={v.vehicle_id: v.capabilities for v in vehicles},
+        plan_params=plan_params,
+    )
+    agents: dict[int, _Agent] = {}
+    for spec in vehicles:
+        manager = TaskManager(MCM_TASKS, spec.vehicle_id)
+        for transition in created:  # the task list is known to all at the start
+            manager.merge_task(transition.message, source=_OPERATOR, now_s=0.0)
+        agents[spec.vehicle_id] = _Agent(
+            spec,
+            manager,
+            CollaboratorManager(
+                spec.vehicle_id, stale_after_s=3 * period, lost_after_s=10 * period
+            ),
+            allocator_for(spec),
+            spec.east_m,
+            spec.north_m,
+            next_status_s=rng.uniform(0.0, period),
+        )
+    noise = random.Random(rng.random())
+    done_at: dict[TaskId, float] = {}
+    done_by: dict[TaskId, int] = {}
+    duplicate_s = 0.0
+    total = len(created)
+    now = 0.0
+
+    def send(agent: _Agent, key: str, message: dict[str, Any]) -> None:
+        medium.broadcast(now, agent.spec.vehicle_id, key, message, ids)
+
+    def send_transitions(agent: _Agent, transitions: list[Transition]) -> None:
+        for transition in transitions:
+            send(agent, transition.key, transition.message)
+
+    while now <= max_time_s and len(done_at) < total:
+        # 1. deliveries
+        for source, receiver, key, message in medium.due(now):
+            agent = agents[receiver]
+            agent.collaborators.heard(source, key, message, now)
+            if key != _STATUS_KEY:
+                change = agent.tasks.merge(key, message, source=source, now_s=now)
+                if change is not None:
+                    _learn(agent, change, now, estimator)
+        # 2. physics and completion
+        for agent in agents.values():
+            if agent.running is None:
+                continue
+            _advance(agent, step_s, agent.tasks.get(agent.running))
+            if agent.work_left_s > 0:
+                continue
+            task_id, agent.running = agent.running, None
+            task = agent.tasks.get(task_id)
+            me = agent.spec.vehicle_id
+            if task is not None and task.state in HELD_STATES and task.vehicle == me:
+                send_transitions(agent, [agent.tasks.complete(task_id, now_s=now, vehicle=me)])
+                agent.recent.append(task_id)
+                agent.allocator.observe_outcome(
+                    me, task.task_type, now - agent.started_s, predicted_s=agent.predicted_s
+                )
+                if task_id not in done_at:
+                    done_at[task_id], done_by[task_id] = now, me
+        # 3. announcements
+        for agent in agents.values():
+            if now < agent.next_status_s:
+                continue
+            agent.next_status_s += period
+            send(agent, _STATUS_KEY, _status(agent))
+            for announced in [agent.running, *agent.recent]:
+                if announced is not None:
+                    update = agent.tasks.update_message(announced)
+                    if update is not None:
+                        send(agent, TASK_UPDATE_KEY, update)
+        # 4. decisions
+        for agent in agents.values():
+            view = _view(agent, now, period, estimator, models, plan_params)
+            for decision in agent.allocator.decide(view):
+                me = agent.spec.vehicle_id
+                if decision.kind is DecisionKind.START:
+                    if agent.running is not None:
+                        continue  # an allocator must yield first: ignore a second start
+                    transitions = prepare(decision, agent.tasks, vehicle_id=me, now_s=now)
+                    prediction = view.own_predictions[decision.task_id]
+                    transitions.append(
+                        agent.tasks.claim(
+                            decision.task_id,
+                            now_s=now,
+                            vehicle=me,
+                            remaining_s=min(prediction.duration_s, 15_300.0),
+                        )
+                    )
+                    transitions.append(agent.tasks.start(decision.task_id, now_s=now, vehicle=me))
+                    send_transitions(agent, transitions)
+                    task = agent.tasks.get(decision.task_id)
+                    assert task is not None
+                    agent.running = decision.task_id
+                    agent.started_s = now
+                    agent.predicted_s = prediction.duration_s
+                    factor = 1.0 + noise.uniform(-work_noise, work_noise) if work_noise else 1.0
+                    agent.work_left_s = work_time_s(task, agent.spec, plan_params) * factor
+                elif decision.kind in (DecisionKind.YIELD, DecisionKind.GIVE_UP):
+                    send_transitions(
+                        agent, prepare(decision, agent.tasks, vehicle_id=me, now_s=now)
+                    )
+                    if agent.running == decision.task_id:
+                        agent.running = None
+        # 5. duplicate effort
+        working: dict[TaskId, int] = {}
+        for agent in agents.values():
+            if agent.running is not None:
+                working[agent.running] = working.get(agent.running, 0) + 1
+        duplicate_s += sum(n - 1 for n in working.values()) * step_s
+        now += step_s
+
+    makespan = max(done_at.values()) if len(done_at) == total else None
+    horizon = makespan if makespan is not None else now
+    return TestbedResult(
+        makespan_s=makespan,
+        completed=len(done_at),
+        total=total,
+        duplicate_effort_s=duplicate_s,
+        vehicle_time_s=len(vehicles) * horizon,
+        messages_sent=medium.sent,
+        deliveries_lost=medium.lost,
+        bytes_sent=medium.bytes,
+        done_by=done_by,
+        allocators={a.spec.vehicle_id: a.allocator for a in agents.values()},
+    )
+
+
+def _learn(
+    agent: _Agent,
+    change: Change,
+    now_s: float,
+    estimator: Callable[[int, float, float, Task], Prediction],
+) -> None:
+    """A teammate's task outcome as this vehicle hears it: from first heard holding it to done."""
+    task = change.task
+    holder = task.vehicle
+    if holder is None or holder == agent.spec.vehicle_id or task.pending:
+        return
+    key = (holder, task.id)
+    if task.state in HELD_STATES and key not in agent.seen_held:
+        mate = agent.collaborators.get(holder)
+        predicted = math.nan
+        if mate is not None and mate.east_m is not None and mate.north_m is not None:
+            predicted = estimator(holder, mate.east_m, mate.north_m, task).duration_s
+        agent.seen_held[key] = (now_s, predicted)
+    elif task.state is TaskState.DONE and key in agent.seen_held:
+        first_s, predicted = agent.seen_held.pop(key)
+        agent.allocator.observe_outcome(
+            holder,
+            task.task_type,
+            now_s - first_s,
+            predicted_s=predicted if math.isfinite(predicted) else None,
+        )
+
+
+def _advance(agent: _Agent, step_s: float, task: Task | None) -> None:
+    if task is None:
+        agent.work_left_s = 0.0
+        return
+    left = step_s
+    distance = math.hypot(task.east_m - agent.east_m, task.north_m - agent.north_m)
+    if distance > 0:
+        travel = min(distance, agent.spec.speed_mps * left)
+        agent.east_m += (task.east_m - agent.east_m) * travel / distance
+        agent.north_m += (task.north_m - agent.north_m) * travel / distance
+        left -= travel / agent.spec.speed_mps
+        if travel < distance:
+            return
+    agent.work_left_s = max(0.0, agent.work_left_s - left)
+
+
+def _status(agent: _Agent) -> dict[str, Any]:
+    current = None
+    if agent.running is not None:
+        current = {"task_id": agent.running.to_message(), "progress_pct": 0.0}
+    return {
+        "sender": agent.spec.vehicle_id,
+        "east_m": agent.east_m,
+        "north_m": agent.north_m,
+        "speed_mps": agent.spec.speed_mps,  # the speed it transits at
+        "energy_pct": 100,
+        "current_task": current,
+        "capability_bits": MCM_TASKS.capability_bits(agent.spec.capabilities),
+        "squad_size": 1 + len(agent.collaborators),
+    }
+
+
+def _view(
+    agent: _Agent,
+    now_s: float,
+    period: float,
+    estimator: Callable[[int, float, float, Task], Prediction],
+    models: Mapping[int, PerformanceModel],
+    plan_params: PlanParams,
+) -> AllocationView:
+    me = agent.spec.vehicle_id
+    tasks = list(agent.tasks.tasks)
+    own: dict[TaskId, Prediction] = {}
+    for task in tasks:
+        if task.task_type in agent.spec.capabilities and not task.state.terminal:
+            own[task.id] = estimator(me, agent.east_m, agent.north_m, task)
+    progress = TaskProgress()
+    if agent.running is not None:
+        progress = TaskProgress(agent.running, TaskPhase.RUNNING, started_s=agent.started_s)
+    mates = teammates_from(
+        agent.collaborators.collaborators(),
+        MCM_TASKS,
+        now_s,
+        alive_within_s=agent.collaborators.lost_after_s,
+    )
+    predictions = teammate_predictions(mates, tasks, plan_params=plan_params)
+    del models  # teammates are predicted from what they broadcast, as at sea
+    return AllocationView(
+        now_s=now_s,
+        vehicle_id=me,
+        tasks=tasks,
+        own_predictions=own,
+        own_progress=progress,
+        teammates=mates,
+        teammate_predictions=predictions,
+        announcement_period_s=period,
+        capabilities=agent.spec.capabilities,
+        own_position=(agent.east_m, agent.north_m),
+        estimate=estimator,
+    )

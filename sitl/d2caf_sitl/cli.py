@@ -1,0 +1,116 @@
+"""``d2caf sim``: the simulated MCM mission, end to end (the ``simulators`` plugin ``sitl``).
+
+Runs a scenario (the shipped default unless a file is given) on :class:`SquadSimulation` with a
+progress bar, prints a table of the outcome, and writes the report JSON and a plot of the tracks,
+contacts and tasks when asked.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from rich import box
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from d2caf.errors import ConfigError
+from d2caf_sitl.scenario import load_default_scenario, load_scenario
+from d2caf_sitl.squad import SquadOptions, SquadSimulation
+
+__all__ = ["run_sim"]
+
+
+def run_sim(
+    scenario_path: str | None,
+    *,
+    seed: int | None = None,
+    allocator: str = "lalliance",
+    report_path: str | None = None,
+    plot_path: str | None = None,
+    duration_s: float | None = None,
+    quiet: bool = False,
+    console: Console | None = None,
+) -> dict[str, Any]:
+    """Run one simulation; return its report (also written to ``report_path``)."""
+    scenario = load_default_scenario() if scenario_path is None else load_scenario(scenario_path)
+    squad = SquadSimulation(scenario, seed=seed, options=SquadOptions(allocator=allocator))
+    end_s = scenario.duration_s if duration_s is None else duration_s
+    out = console or Console(stderr=True)
+    if quiet:
+        run = squad.run(end_s)
+    else:
+        with Progress(
+            TextColumn(f"[bold]{scenario.name}[/] seed {squad.seed}"),
+            BarColumn(),
+            TextColumn("{task.completed:>6.0f} / {task.total:.0f} s simulated"),
+            TextColumn("{task.fields[tasks]}"),
+            TimeElapsedColumn(),
+            console=out,
+            transient=True,
+        ) as progress:
+            bar = progress.add_task("sim", total=end_s, tasks="")
+
+            def advance(now_s: float) -> None:
+                done = sum(1 for r in squad.tasks.values() if r.done_s is not None)
+                progress.update(bar, completed=now_s, tasks=f"{done}/{len(squad.tasks)} tasks")
+
+            run = squad.run(end_s, on_progress=advance)
+    report = squad.report(run)
+    if report_path is not None:
+        _write(report_path, json.dumps(report, indent=2) + "\n")
+    if plot_path is not None:
+        from d2caf_sitl.plot import plot_run
+
+        plot_run(squad, plot_path)
+    if not quiet:
+        out.print(summary_table(report))
+    return report
+
+
+def _write(path: str, text: str) -> None:
+    target = Path(path)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_text(text, encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"--report {path}: {exc.strerror or exc}") from None
+
+
+def summary_table(report: dict[str, Any]) -> Table:
+    """The end-of-run table: the outcome, then one row per vehicle."""
+    complete = report["mission_complete_s"]
+    tasks = report["tasks"]
+    acoustic = report["acoustic"]
+    title = (
+        f"{report['scenario']} seed {report['seed']} ({report['allocator']}): "
+        + (f"mission complete at {complete / 3600:.2f} h" if complete else "mission NOT complete")
+        + f"; {report['sim_time_s'] / max(report['wall_time_s'], 1e-9):.0f}x real time"
+    )
+    table = Table(title=title, box=box.SIMPLE_HEAD, title_justify="left")
+    for column in ("vehicle", "adapter", "d2caf", "tasks done", "distance km", "energy Wh"):
+        table.add_column(column, justify="left" if column in ("vehicle", "adapter") else "right")
+    for vehicle in report["vehicles"]:
+        table.add_row(
+            vehicle["name"],
+            vehicle["adapter"],
+            vehicle["d2caf"],
+            str(vehicle["tasks_completed"]),
+            f"{vehicle['distance_m'] / 1000:.1f}",
+            f"{vehicle['energy_used_wh']:.0f}",
+        )
+    by_type = ", ".join(
+        f"{name} {counts['completed']}/{counts['total']}"
+        for name, counts in sorted(tasks["by_type"].items())
+    )
+    mines = report["mines"]
+    table.caption = (
+        f"tasks {tasks['completed']}/{tasks['total']} done ({by_type}), {tasks['failed']} failed,"
+        f" {tasks['open']} open; mines {mines['true']}, detected {mines['detected']},"
+        f" identified {mines['identified']}; duplicate effort {report['duplicate_effort_s']:.0f} s;"
+        f" acoustic {acoustic['bytes_per_vehicle_per_min']:.1f} B/vehicle/min,"
+        f" {acoustic['frames_sent']} frames"
+    )
+    return table

@@ -1,0 +1,669 @@
+"""A whole squad in the simulator: real d2caf instances, real adapters, stubs, channel, MCM world.
+
+:class:`SquadSimulation` builds, from a :class:`~d2caf_sitl.scenario.Scenario`:
+
+- the acoustic channel (:class:`~d2caf_sitl.channel.AcousticChannel`) behind a
+  :class:`~d2caf.transport.MediumHub`: every d2caf instance and the detached vehicle have a node;
+- one real :class:`~d2caf.app.Application` per vehicle that runs d2caf onboard and per gateway,
+  each composed from its configuration like at sea, with the in-memory transport of its node;
+- per vehicle its stub, speaking its real protocol to a real adapter: MAVLink bytes
+  (:class:`~d2caf_sitl.mavlink_vehicle.MavlinkVehicle`) through an in-memory byte link, CAN frames
+  (:class:`~d2caf_sitl.can_vehicle.CanVehicle`) on a python-can ``virtual`` bus, CCL frames over
+  the acoustic channel (:class:`~d2caf_sitl.ccl_vehicle.CclVehicle`) from the gateway's agent,
+  which shares the gateway's modem with its d2caf frames;
+- the MCM world: the survey sonar turns the survey vehicle's true track into contacts, which
+  the survey vehicle's instance creates as ``reacquire`` tasks; a finished reacquire is
+  classified by the reacquisition sensor at the vehicle's true position, and a mine-like one
+  creates ``identify`` on the instance that did it.
+
+Everything runs on the kernel's virtual clock (:class:`~d2caf_sitl.kernel.Simulation`) with one
+random stream per component: a scenario and a seed give the same event log every time.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+from pymavlink.dialects.v20 import common as mavlink2
+
+from d2caf.adapter import TaskPhase, VehicleAdapter
+from d2caf.app import Application
+from d2caf.config import parse_config
+from d2caf.errors import ConfigError
+from d2caf.plans import PerformanceModel, PlanParams
+from d2caf.tasks import Area as TaskArea
+from d2caf.tasks import Task, TaskId, TaskState
+from d2caf.transport import MediumHub, Received, SharedTransport, Transport
+from d2caf.world import MemoryStore
+from d2caf_adapters.can import CanAdapter
+from d2caf_adapters.ccl import CclAdapter
+from d2caf_adapters.links import MemoryByteLink
+from d2caf_adapters.mavlink import MavlinkAdapter
+from d2caf_sitl.can_vehicle import CanVehicle
+from d2caf_sitl.ccl_vehicle import CclVehicle, CclVehicleNode, attach_ccl_vehicle
+from d2caf_sitl.channel import AcousticChannel
+from d2caf_sitl.kernel import Simulation, derive_seed
+from d2caf_sitl.mavlink_vehicle import MavlinkVehicle
+from d2caf_sitl.mcm import Contact, McmWorld, TrackSegment
+from d2caf_sitl.scenario import Scenario, VehicleConfig
+from d2caf_sitl.vehicle import Vehicle
+
+__all__ = ["DATUM", "SquadOptions", "SquadSimulation"]
+
+DATUM = (43.0, 6.0)
+"""Latitude and longitude of the scenarios' east/north origin (any point at sea would do)."""
+
+_bus_ids = itertools.count(1)
+
+_MAVLINK_INTERVALS_S: dict[int, float] = {
+    mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 1.0,
+    mavlink2.MAVLINK_MSG_ID_ATTITUDE: 10.0,
+    mavlink2.MAVLINK_MSG_ID_BATTERY_STATUS: 10.0,
+    mavlink2.MAVLINK_MSG_ID_SYS_STATUS: 10.0,
+    mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 10.0,
+    mavlink2.MAVLINK_MSG_ID_MISSION_CURRENT: 2.0,
+}
+"""Telemetry rates the simulated autopilots are set to (as a GCS would with
+MAV_CMD_SET_MESSAGE_INTERVAL): what the adapter needs, not the 5 Hz a pilot's display wants."""
+
+
+@dataclass(frozen=True)
+class SquadOptions:
+    """How the squad is run (the scenario says what it is)."""
+
+    allocator: str = "lalliance"
+    app_period_s: float = 2.0
+    """How often each instance steps (links, managers, agents, allocation)."""
+    physics_period_s: float = 1.0
+    """How often the stubs advance (kinematics, telemetry) and their links are pumped."""
+    sensor_period_s: float = 10.0
+    """How often the survey sonar looks at the survey vehicles' tracks."""
+    status_period_s: float = 60.0
+    """How often each agent announces its vehicle's d2caf.Status."""
+    survey_lane_spacing_m: float | None = None
+    """Lane spacing of the survey task (default: 1.8 x the sonar's range)."""
+    position_log_period_s: float = 60.0
+    settle_s: float = 900.0
+    """After the last task is done, how long the squad runs on (news of it spreads) before
+    the run stops."""
+
+
+@dataclass
+class _Node:
+    """One vehicle of the scenario, its stub and how to move it on."""
+
+    config: VehicleConfig
+    vehicle: Vehicle | None
+    step: Callable[[float], None]
+    adapter: VehicleAdapter | None = None
+    app: Application | None = None
+    """The instance its agent runs in (its own, or the gateway's)."""
+    agent_name: str = ""
+
+
+@dataclass
+class _TaskRecord:
+    task_id: TaskId
+    task_type: str
+    contact: Contact | None
+    created_s: float
+    done_s: float | None = None
+
+
+@dataclass
+class SquadRun:
+    """What a run produced (the report is made of it)."""
+
+    sim_time_s: float
+    wall_time_s: float
+    mission_complete_s: float | None
+    log_digest: str
+    tasks: dict[str, _TaskRecord] = field(default_factory=dict)
+
+
+class SquadSimulation:
+    """A scenario's squad on the simulator; :meth:`run` it, then read the results."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        *,
+        seed: int | None = None,
+        options: SquadOptions = SquadOptions(),
+    ) -> None:
+        self.scenario = scenario
+        self.seed = scenario.seed if seed is None else seed
+        self.options = options
+        self.sim = Simulation(self.seed)
+        self.channel = AcousticChannel(scenario.channel, seed=derive_seed(self.seed, "channel"))
+        self.hub = MediumHub(self.channel, frame_bytes=self.channel.modem.frame_bytes)
+        self.world: McmWorld = scenario.build_world(self.sim.rng("world"))
+        self.sonar = scenario.make_sonar()
+        self.sensor = scenario.make_reacquisition_sensor()
+        self.apps: dict[str, Application] = {}
+        self.nodes: dict[str, _Node] = {}
+        self.contacts: list[Contact] = []
+        self.tasks: dict[str, _TaskRecord] = {}
+        self.mission_complete_s: float | None = None
+        self._bus_channel = f"d2caf-sim-{next(_bus_ids)}"
+        self._buses: list[can.BusABC] = []
+        self._last_track: dict[str, tuple[float, float, float]] = {}
+        self._phases: dict[str, tuple[TaskId | None, TaskPhase]] = {}
+        self._last_apps_s: float | None = None
+        self.duplicate_effort_s = 0.0
+        self.busy_s = 0.0
+        self.tasks_completed_by: dict[str, int] = {}
+        self._build()
+
+    # -- building -------------------------------------------------------------------------------
+    def _build(self) -> None:
+        scenario = self.scenario
+        gateways = {v.name: v for v in scenario.vehicles if v.role == "gateway"}
+        shared: dict[str, SharedTransport] = {}
+        for config in scenario.vehicles:
+            if config.role == "gateway":
+                continue
+            self.nodes[config.name] = self._vehicle_node(config)
+        for name, gateway in gateways.items():
+            transport = self.hub.transport(gateway.node_id, name=f"acoustic-{gateway.node_id}")
+            self.channel.set_position(
+                gateway.node_id, gateway.start.east_m, gateway.start.north_m, gateway.start.depth_m
+            )
+            shared[name] = SharedTransport(transport)
+        for config in scenario.vehicles:
+            if config.role == "gateway":
+                continue
+            node = self.nodes[config.name]
+            if config.detached:
+                assert config.via is not None
+                node.adapter = self._ccl_adapter(config, shared[config.via], gateways[config.via])
+        for name, gateway in gateways.items():
+            detached = [n for n in self.nodes.values() if n.config.via == name]
+            view = shared[name].view("d2caf", lambda received: True)
+            app = self._app(gateway, view, [(n.config, n.adapter) for n in detached])
+            self.apps[name] = app
+            for n in detached:
+                n.app, n.agent_name = app, n.config.name
+        for node in self.nodes.values():
+            config = node.config
+            if config.detached:
+                continue
+            transport = self.hub.transport(config.node_id, name=f"acoustic-{config.node_id}")
+            app = self._app(config, transport, [(config, node.adapter)])
+            self.apps[config.name] = app
+            node.app, node.agent_name = app, config.name
+
+    def _models(self, config: VehicleConfig) -> tuple[PerformanceModel, PlanParams]:
+        spec = config.spec
+        assert spec is not None
+        model = PerformanceModel(spec.cruise_speed_mps, spec.hotel_w, spec.propulsion_w)
+        plan = PlanParams(
+            survey_lane_spacing_m=self._lane_spacing_m(),
+            reacquire_dwell_s=self.sensor.dwell_s,
+        )
+        return model, plan
+
+    def _lane_spacing_m(self) -> float:
+        given = self.options.survey_lane_spacing_m
+        return given if given is not None else 1.8 * self.sonar.range_m
+
+    def _vehicle_node(self, config: VehicleConfig) -> _Node:
+        vehicle = config.make_vehicle()
+        assert vehicle is not None
+        model, plan = self._models(config)
+        capabilities = frozenset(config.capabilities)
+        if config.adapter == "mavlink":
+            stub = MavlinkVehicle(
+                config.node_id,
+                datum_lat_deg=DATUM[0],
+                datum_lon_deg=DATUM[1],
+                vehicle=vehicle,
+                intervals_s=_MAVLINK_INTERVALS_S,
+            )
+            link = MemoryByteLink(lambda data: stub.receive(data, self.sim.now_s))
+
+            def step_mavlink(now_s: float) -> None:
+                link.deliver(stub.tick(now_s))
+
+            adapter: VehicleAdapter | None = MavlinkAdapter(
+                link,
+                vehicle_id=config.node_id,
+                name=config.name,
+                target_system=config.node_id,
+                datum_lat_deg=DATUM[0],
+                datum_lon_deg=DATUM[1],
+                capabilities=capabilities,
+                performance=model,
+                plan=plan,
+                battery_wh=vehicle.spec.battery_wh,
+            )
+            return _Node(config, vehicle, step_mavlink, adapter)
+        if config.adapter == "can":
+            channel = f"{self._bus_channel}-{config.node_id}"
+            vehicle_bus = can.Bus(interface="virtual", channel=channel)
+            adapter_bus = can.Bus(interface="virtual", channel=channel)
+            can_stub = CanVehicle(
+                vehicle_bus, vehicle=vehicle, nav_hz=1.0, power_hz=0.2, guidance_hz=1.0
+            )
+            self._buses.append(vehicle_bus)
+            adapter = CanAdapter(
+                adapter_bus,
+                owns_bus=True,
+                vehicle_id=config.node_id,
+                name=config.name,
+                capabilities=capabilities,
+                performance=model,
+                plan=plan,
+                battery_wh=vehicle.spec.battery_wh,
+            )
+
+            def step_can(now_s: float) -> None:
+                can_stub.service(now_s)
+
+            return _Node(config, vehicle, step_can, adapter)
+        if config.adapter == "ccl":
+            gateway = self.scenario.vehicle(config.via) if config.via else None
+            ccl = CclVehicle(
+                config.node_id, vehicle=vehicle, datum_lat_deg=DATUM[0], datum_lon_deg=DATUM[1]
+            )
+            sources = frozenset({gateway.node_id}) if gateway is not None else None
+            ccl_node: CclVehicleNode = attach_ccl_vehicle(self.hub, ccl, accept_sources=sources)
+            return _Node(config, vehicle, ccl_node.step)
+        raise ConfigError(f"vehicle {config.name}: adapter {config.adapter!r} has no stub")
+
+    def _ccl_adapter(
+        self, config: VehicleConfig, shared: SharedTransport, gateway: VehicleConfig
+    ) -> VehicleAdapter:
+        model, plan = self._models(config)
+        node_id = config.node_id
+
+        def from_vehicle(received: Received) -> bool:
+            return received.source == node_id
+
+        return CclAdapter(
+            shared.view(f"ccl-{node_id}", from_vehicle),
+            vehicle_id=node_id,
+            name=config.name,
+            vehicle_node=node_id,
+            datum_lat_deg=DATUM[0],
+            datum_lon_deg=DATUM[1],
+            capabilities=frozenset(config.capabilities),
+            performance=model,
+            plan=plan,
+            battery_wh=config.spec.battery_wh if config.spec is not None else None,
+        )
+
+    def _app(
+        self,
+        config: VehicleConfig,
+        transport: Transport,
+        agents: list[tuple[VehicleConfig, VehicleAdapter | None]],
+    ) -> Application:
+        document: dict[str, Any] = {
+            "instance": {"id": config.node_id, "name": config.name},
+            "message_sets": ["d2caf"],
+            "task_dictionary": "mcm",
+            "world": {"store": "memory"},
+            "status_period_s": self.options.status_period_s,
+            "streams": {
+                "acoustic": {
+                    "transport": {"kind": "broker"},
+                    "message_set": "d2caf",
+                    "frame": {"frame_bytes": self.channel.modem.frame_bytes},
+                    "queues": {
+                        "d2caf.Task": {"priority": 4, "ttl_s": 3600, "ack": True},
+                        "d2caf.TaskUpdate": {"priority": 3, "ttl_s": 900},
+                        "d2caf.Status": {"priority": 1, "ttl_s": 120, "max_queued": 1},
+                        "d2caf.Sync": {"priority": 5, "ttl_s": 60, "max_queued": 1},
+                    },
+                }
+            },
+            "agents": [
+                {
+                    "name": agent.name,
+                    "vehicle_id": agent.node_id,
+                    "adapter": {"kind": agent.adapter},
+                }
+                for agent, _ in agents
+            ],
+            "allocator": {"kind": self.options.allocator},
+        }
+        instance = parse_config(document, f"scenario {self.scenario.name}: {config.name}")
+        adapters = {agent.name: adapter for agent, adapter in agents if adapter is not None}
+        return Application.build(
+            instance, transports={"acoustic": transport}, store=MemoryStore(), adapters=adapters
+        )
+
+    # -- running --------------------------------------------------------------------------------
+    def _schedule(self) -> None:
+        sim, options = self.sim, self.options
+        for name, node in self.nodes.items():
+            self._place(node)
+            sim.every(options.physics_period_s, self._physics(node), label=f"physics:{name}")
+        sim.every(options.app_period_s, self._step_apps, label="apps")
+        sim.every(options.sensor_period_s, self._sense, label="sonar")
+        sim.every(options.position_log_period_s, self._log_positions, label="positions")
+        sim.schedule(0.0, self._start_mission, label="mission")
+
+    def _place(self, node: _Node) -> None:
+        """Where the vehicle's modem is: the channel's ranges and delays follow the vehicle."""
+        if node.vehicle is not None and not node.config.detached:  # a CCL node places itself
+            s = node.vehicle.state
+            self.channel.set_position(node.config.node_id, s.east_m, s.north_m, s.depth_m)
+
+    def _physics(self, node: _Node) -> Callable[[], None]:
+        def step() -> None:
+            node.step(self.sim.now_s)
+            self._place(node)
+
+        return step
+
+    def _start_mission(self) -> None:
+        """The operator's survey tasks, injected on the (first) gateway: the area cut into one
+        strip per survey vehicle (east to west), so that each surveyor can take one."""
+        area = self.scenario.area
+        strips = max(1, sum(1 for v in self.scenario.vehicles if "survey" in v.capabilities))
+        width = area.width_m / strips
+        app = next(
+            (self.apps[v.name] for v in self.scenario.vehicles if v.role == "gateway"),
+            next(iter(self.apps.values())),
+        )
+        for strip in range(strips):
+            task = app.inject_task(
+                "survey",
+                area.east_min_m + width * (strip + 0.5),
+                (area.north_min_m + area.north_max_m) / 2.0,
+                now_s=self.sim.now_s,
+                area=TaskArea(width, area.height_m),
+                parameter=round(self._lane_spacing_m()),
+            )
+            self._record_task(task, None)
+
+    def _record_task(self, task: Task, contact: Contact | None) -> None:
+        self.tasks[str(task.id)] = _TaskRecord(task.id, task.task_type, contact, self.sim.now_s)
+        self.sim.log(
+            "task_created",
+            task=str(task.id),
+            type=task.task_type,
+            contact=None if contact is None else contact.id,
+        )
+
+    def _step_apps(self) -> None:
+        now_s = self.sim.now_s
+        for name, app in self.apps.items():
+            report = app.step(now_s)
+            for error in report.errors:
+                self.sim.log("error", node=name, error=error)
+        self._count_effort(now_s)
+        self._watch_agents(now_s)
+        self._check_complete(now_s)
+
+    def _count_effort(self, now_s: float) -> None:
+        """Vehicle time spent working, and the part of it spent on a task another works too."""
+        dt_s = 0.0 if self._last_apps_s is None else now_s - self._last_apps_s
+        self._last_apps_s = now_s
+        working: dict[TaskId, int] = {}
+        for node in self.nodes.values():
+            adapter = node.adapter
+            if adapter is not None and adapter.busy and adapter.progress.task_id is not None:
+                task_id = adapter.progress.task_id
+                working[task_id] = working.get(task_id, 0) + 1
+        for count in working.values():
+            self.busy_s += count * dt_s
+            self.duplicate_effort_s += (count - 1) * dt_s
+
+    def _watch_agents(self, now_s: float) -> None:
+        for name, node in self.nodes.items():
+            adapter = node.adapter
+            if adapter is None:
+                continue
+            progress = adapter.progress
+            key = (progress.task_id, progress.phase)
+            if self._phases.get(name) == key:
+                continue
+            self._phases[name] = key
+            self.sim.log(
+                "vehicle_task",
+                vehicle=name,
+                task=None if progress.task_id is None else str(progress.task_id),
+                phase=str(progress.phase),
+                reason=progress.reason,
+            )
+            if progress.phase is TaskPhase.DONE and progress.task_id is not None:
+                self.tasks_completed_by[name] = self.tasks_completed_by.get(name, 0) + 1
+                self._finished(node, progress.task_id, now_s)
+
+    def _finished(self, node: _Node, task_id: TaskId, now_s: float) -> None:
+        record = self.tasks.get(str(task_id))
+        if record is None or record.done_s is not None:
+            return
+        record.done_s = now_s
+        if record.task_type != "reacquire" or record.contact is None or node.app is None:
+            return
+        vehicle = node.vehicle
+        assert vehicle is not None
+        position = (vehicle.state.east_m, vehicle.state.north_m)
+        verdict = self.sensor.inspect(self.world, record.contact, position, self.sim.rng("sensor"))
+        self.sim.log(
+            "classified",
+            vehicle=node.config.name,
+            contact=record.contact.id,
+            mine_like=verdict.mine_like,
+            correct=verdict.correct,
+            in_range=verdict.in_range,
+        )
+        if verdict.mine_like:
+            task = node.app.inject_task(
+                "identify",
+                record.contact.east_m,
+                record.contact.north_m,
+                now_s=now_s,
+                parameter=record.contact.id % 65536,
+            )
+            self._record_task(task, record.contact)
+
+    def _sense(self) -> None:
+        now_s = self.sim.now_s
+        for name, node in self.nodes.items():
+            if node.config.role != "survey" or node.vehicle is None:
+                continue
+            state = node.vehicle.state
+            last = self._last_track.get(name)
+            self._last_track[name] = (state.east_m, state.north_m, now_s)
+            adapter = node.adapter
+            surveying = (
+                adapter is not None
+                and adapter.busy
+                and adapter.progress.task_id is not None
+                and self._type_of(adapter.progress.task_id) == "survey"
+            )
+            if last is None or not surveying or node.app is None:
+                continue
+            segment = TrackSegment(last[0], last[1], state.east_m, state.north_m, last[2], now_s)
+            for contact in self.sonar.detect(self.world, segment, self.sim.rng("sonar")):
+                if any(
+                    math.hypot(c.east_m - contact.east_m, c.north_m - contact.north_m) < 10.0
+                    for c in self.contacts
+                ):
+                    continue  # the vehicle's contact fusion: seen already
+                self.contacts.append(contact)
+                self.sim.log(
+                    "contact",
+                    id=contact.id,
+                    object=contact.object_id,
+                    east_m=round(contact.east_m, 1),
+                    north_m=round(contact.north_m, 1),
+                )
+                task = node.app.inject_task(
+                    "reacquire",
+                    contact.east_m,
+                    contact.north_m,
+                    now_s=now_s,
+                    parameter=contact.id % 65536,
+                )
+                self._record_task(task, contact)
+
+    def _type_of(self, task_id: TaskId) -> str | None:
+        record = self.tasks.get(str(task_id))
+        return None if record is None else record.task_type
+
+    def _log_positions(self) -> None:
+        for name, node in self.nodes.items():
+            if node.vehicle is None:
+                continue
+            s = node.vehicle.state
+            self.sim.log(
+                "position",
+                vehicle=name,
+                east_m=round(s.east_m, 1),
+                north_m=round(s.north_m, 1),
+                energy_wh=round(s.energy_wh, 1),
+            )
+
+    def _check_complete(self, now_s: float) -> None:
+        if self.mission_complete_s is not None or not self.tasks:
+            return
+        if all(self._done_anywhere(record.task_id) for record in self.tasks.values()):
+            self.mission_complete_s = now_s
+            self.sim.log("mission_complete", tasks=len(self.tasks))
+            # run on a little so that the last outcomes reach every instance, then stop
+            self.sim.after(self.options.settle_s, self.sim.stop, label="settle")
+
+    def _done_anywhere(self, task_id: TaskId) -> bool:
+        return self.final_state(task_id) in (TaskState.DONE, TaskState.CANCELLED)
+
+    def final_state(self, task_id: TaskId) -> TaskState:
+        """The most advanced state any instance knows for a task (done beats failed, ...)."""
+        best = TaskState.OPEN
+        for app in self.apps.values():
+            task = None if app.tasks is None else app.tasks.get(task_id)
+            if task is not None and _STATE_ORDER.index(task.state) > _STATE_ORDER.index(best):
+                best = task.state
+        return best
+
+    def close(self) -> None:
+        """Close the instances (and through them the adapters) and the stubs' buses."""
+        for app in self.apps.values():
+            app.close(self.sim.now_s)
+        for bus in self._buses:
+            bus.shutdown()
+        self._buses.clear()
+
+    # -- results --------------------------------------------------------------------------------
+    def report(self, run: SquadRun) -> dict[str, Any]:
+        """The report of a run (the ``d2caf sim --report`` JSON)."""
+        states = {key: self.final_state(record.task_id) for key, record in self.tasks.items()}
+        by_type: dict[str, dict[str, int]] = {}
+        for key, record in self.tasks.items():
+            counts = by_type.setdefault(
+                record.task_type, {"total": 0, "completed": 0, "failed": 0, "open": 0}
+            )
+            counts["total"] += 1
+            counts[_bucket(states[key])] += 1
+        totals = {"total": len(self.tasks), "completed": 0, "failed": 0, "open": 0}
+        for state in states.values():
+            totals[_bucket(state)] += 1
+        mines = {obj.id for obj in self.world.mines}
+        detected = {c.object_id for c in self.contacts if c.object_id in mines}
+        identified = {
+            record.contact.object_id
+            for key, record in self.tasks.items()
+            if record.task_type == "identify"
+            and record.contact is not None
+            and record.contact.object_id in mines
+            and states[key] is TaskState.DONE
+        }
+        d2caf_bytes = sum(
+            stats.bytes_sent for app in self.apps.values() for stats in app.comms.stats().values()
+        )
+        channel = self.channel.stats()
+        minutes = max(run.sim_time_s, 1.0) / 60.0
+        d2caf_nodes = max(1, len(self.apps))
+        vehicles = []
+        for name, node in self.nodes.items():
+            vehicle = node.vehicle
+            assert vehicle is not None
+            vehicles.append(
+                {
+                    "name": name,
+                    "id": node.config.node_id,
+                    "adapter": node.config.adapter,
+                    "d2caf": node.config.d2caf,
+                    "tasks_completed": self.tasks_completed_by.get(name, 0),
+                    "distance_m": round(vehicle.state.distance_m, 1),
+                    "energy_used_wh": round(vehicle.spec.battery_wh - vehicle.state.energy_wh, 1),
+                }
+            )
+        return {
+            "scenario": self.scenario.name,
+            "seed": self.seed,
+            "allocator": self.options.allocator,
+            "sim_time_s": round(run.sim_time_s, 3),
+            "wall_time_s": round(run.wall_time_s, 3),
+            "speedup": round(run.sim_time_s / run.wall_time_s, 1) if run.wall_time_s else None,
+            "mission_complete_s": run.mission_complete_s,
+            "tasks": {**totals, "by_type": by_type},
+            "mines": {
+                "true": len(mines),
+                "detected": len(detected),
+                "identified": len(identified),
+                "contacts": len(self.contacts),
+            },
+            "duplicate_effort_s": round(self.duplicate_effort_s, 1),
+            "busy_s": round(self.busy_s, 1),
+            "acoustic": {
+                "bytes_sent": d2caf_bytes,
+                "bytes_per_vehicle_per_min": round(d2caf_bytes / d2caf_nodes / minutes, 2),
+                "frames_sent": channel.transmissions,
+                "frames_lost": channel.total.lost_total,
+                "receptions": channel.total.sent,
+            },
+            "vehicles": vehicles,
+            "log_digest": run.log_digest,
+        }
+
+    def run(
+        self,
+        until_s: float | None = None,
+        *,
+        pace: float | None = None,
+        on_progress: Callable[[float], None] | None = None,
+    ) -> SquadRun:
+        """Run to the mission's end or ``until_s`` (default: the scenario's duration)."""
+        end_s = self.scenario.duration_s if until_s is None else until_s
+        self._schedule()
+        if on_progress is not None:
+            report = on_progress
+            self.sim.every(60.0, lambda: report(self.sim.now_s), label="progress")
+        wall0 = time.perf_counter()
+        self.sim.run(end_s, pace=pace)
+        wall_s = time.perf_counter() - wall0
+        self.close()
+        return SquadRun(
+            self.sim.now_s, wall_s, self.mission_complete_s, self.sim.log_digest(), self.tasks
+        )
+
+
+_STATE_ORDER = (
+    TaskState.OPEN,
+    TaskState.ABANDONED,
+    TaskState.FAILED,
+    TaskState.CLAIMED,
+    TaskState.ACTIVE,
+    TaskState.DONE,
+    TaskState.CANCELLED,
+)
+
+
+def _bucket(state: TaskState) -> str:
+    if state is TaskState.DONE:
+        return "completed"
+    if state is TaskState.FAILED:
+        return "failed"
+    return "open"
