@@ -216,6 +216,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         plot_path=args.plot,
         duration_s=args.duration,
         quiet=args.quiet,
+        pace=args.pace,
     )
     return 0 if report.get("mission_complete_s") is not None or args.duration else EXIT_ERROR
 
@@ -272,6 +273,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--plot", metavar="FILE.png", help="draw tracks, contacts and tasks here")
     sim.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
     sim.add_argument("--quiet", action="store_true", help="no progress bar and no table")
+    sim.add_argument(
+        "--pace", type=float, metavar="N", help="run at N times real time (default: flat out)"
+    )
     sim.add_argument("--simulator", default="sitl", help=argparse.SUPPRESS)
     sim.set_defaults(handler=cmd_sim)
 

@@ -32,6 +32,7 @@ def run_sim(
     plot_path: str | None = None,
     duration_s: float | None = None,
     quiet: bool = False,
+    pace: float | None = None,
     console: Console | None = None,
 ) -> dict[str, Any]:
     """Run one simulation; return its report (also written to ``report_path``)."""
@@ -40,7 +41,7 @@ def run_sim(
     end_s = scenario.duration_s if duration_s is None else duration_s
     out = console or Console(stderr=True)
     if quiet:
-        run = squad.run(end_s)
+        run = squad.run(end_s, pace=pace)
     else:
         with Progress(
             TextColumn(f"[bold]{scenario.name}[/] seed {squad.seed}"),
@@ -57,7 +58,7 @@ def run_sim(
                 done = sum(1 for r in squad.tasks.values() if r.done_s is not None)
                 progress.update(bar, completed=now_s, tasks=f"{done}/{len(squad.tasks)} tasks")
 
-            run = squad.run(end_s, on_progress=advance)
+            run = squad.run(end_s, pace=pace, on_progress=advance)
     report = squad.report(run)
     if report_path is not None:
         _write(report_path, json.dumps(report, indent=2) + "\n")

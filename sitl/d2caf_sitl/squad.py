@@ -155,6 +155,7 @@ class SquadSimulation:
         self._buses: list[can.BusABC] = []
         self._last_track: dict[str, tuple[float, float, float]] = {}
         self._phases: dict[str, tuple[TaskId | None, TaskPhase]] = {}
+        self._modes: dict[str, str] = {}
         self._last_apps_s: float | None = None
         self.duplicate_effort_s = 0.0
         self.busy_s = 0.0
@@ -419,6 +420,12 @@ class SquadSimulation:
             self.duplicate_effort_s += (count - 1) * dt_s
 
     def _watch_agents(self, now_s: float) -> None:
+        for app in self.apps.values():
+            for name, allocation in app.allocations.items():
+                mode = "solo" if getattr(allocation.allocator, "solo_mode", False) else "squad"
+                if self._modes.get(name, "squad") != mode:
+                    self._modes[name] = mode
+                    self.sim.log("allocation_mode", vehicle=name, mode=mode)
         for name, node in self.nodes.items():
             adapter = node.adapter
             if adapter is None:

@@ -6,10 +6,11 @@ import json
 from pathlib import Path
 
 import pytest
+import yaml
 
 from d2caf.cli import main
 from d2caf.tasks import TaskState
-from d2caf_sitl.scenario import load_default_scenario, load_scenario
+from d2caf_sitl.scenario import default_scenario_path, load_default_scenario, load_scenario
 from d2caf_sitl.squad import SquadSimulation
 
 
@@ -144,3 +145,27 @@ def test_d2caf_sim_names_a_bad_scenario(tmp_path: Path, capsys: pytest.CaptureFi
     assert "vehicles" in capsys.readouterr().err
     assert main(["sim", "--allocator", "nope", "--duration", "10", "--quiet"]) == 1
     assert "nope" in capsys.readouterr().err
+
+
+def test_with_every_link_cut_for_ten_minutes_each_vehicle_goes_solo_and_nothing_is_lost() -> None:
+    document = yaml.safe_load(default_scenario_path().read_text(encoding="utf-8"))
+    document["channel"]["blackouts"] = [{"start_s": 3000.0, "end_s": 3600.0}]
+    squad = SquadSimulation(load_scenario(document), seed=1)
+    report = squad.report(squad.run())
+    assert report["mission_complete_s"] is not None
+    tasks = report["tasks"]
+    assert isinstance(tasks, dict) and tasks["completed"] == tasks["total"] > 10
+    modes = [
+        (r.time_s, r.fields["vehicle"], r.fields["mode"])
+        for r in squad.sim.event_log()
+        if r.kind == "allocation_mode"
+    ]
+    went_solo = {vehicle for t, vehicle, mode in modes if mode == "solo" and 3000 < t <= 3600}
+    came_back = {vehicle for t, vehicle, mode in modes if mode == "squad" and t > 3600}
+    agents = {name for app in squad.apps.values() for name in app.allocations}
+    assert went_solo == agents == came_back  # every agent, including the detached vehicle's
+    for record in squad.tasks.values():
+        for app in squad.apps.values():
+            assert app.tasks is not None
+            known = app.tasks.get(record.task_id)
+            assert known is not None and known.state is TaskState.DONE
