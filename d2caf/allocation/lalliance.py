@@ -121,6 +121,7 @@ class LAllianceAllocator(Allocator):
         self._durations: dict[tuple[int, str], deque[float]] = {}
         self._ratios: dict[tuple[int, str], deque[float]] = {}
         self._expected: dict[TaskId, float] = {}  # own task: expected duration at start
+        self._planned_due: dict[TaskId, float] = {}  # others' planned tasks: when due (absolute)
         self._solo = SoloScheduler(trace_records=params.trace_records)
         self._solo.trace = self.trace  # one trace for both modes
         self.solo_mode = False
@@ -346,8 +347,15 @@ class LAllianceAllocator(Allocator):
         expected: dict[TaskId, float] = {}  # others' planned tasks: seconds until done
         for j, done_s in waits.items():
             if j in delays and not best.get(j, True):
-                expected[j] = done_s
+                # The due time is anchored when first planned: members whose plans differ could
+                # otherwise each wait for another, for ever (A plans j for B, B for C, C for A).
+                due_s = self._planned_due.setdefault(j, now + done_s)
+                if due_s > now:
+                    expected[j] = due_s - now
                 delays[j] = (p.min_delay_periods + p.max_delay_periods) / 2 * period
+        for j in list(self._planned_due):
+            if j not in doable or j in slow or j in self._reset:
+                del self._planned_due[j]  # done, taken, or someone started it: plan afresh
         crossing: list[tuple[float, float, TaskId, str]] = []
         for task_id in doable:
             if task_id in slow:

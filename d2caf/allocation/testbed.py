@@ -9,8 +9,14 @@ Time advances in discrete steps. A task's real duration is its :mod:`d2caf.plans
 (transit at cruise speed, then the plan's work), optionally with seeded noise on the work.
 
 Measured: makespan (the last task done), tasks completed, duplicate effort (vehicle-seconds spent
-on a task while another vehicle also works on it, transit included), messages sent and lost.
+on a task while another vehicle also works on it, transit included), messages sent and lost, and
+the bytes on the link: what one vehicle sends in one step goes out in frames of the link layer
+(:class:`~d2caf.link.frames.FrameConfig`: header and CRC around messages of their largest size,
+packed first fit in sending order), as the CommunicationsManager counts them.
 No wall clock; everything follows from the arguments and the seed.
+
+:func:`small_instance` builds the seeded small instances the tests and the allocation benchmark
+share (4 heterogeneous vehicles, 10 point tasks).
 """
 
 from __future__ import annotations
@@ -38,6 +44,7 @@ from d2caf.allocation.base import (
 from d2caf.allocation.oracle import OracleTask, OracleVehicle
 from d2caf.collaborators import CollaboratorManager
 from d2caf.errors import UsageError
+from d2caf.link.frames import FrameConfig
 from d2caf.mcm import MCM_TASKS
 from d2caf.plans import PerformanceModel, PlanParams, predict_task
 from d2caf.tasks import (
@@ -51,11 +58,13 @@ from d2caf.tasks import (
 )
 
 __all__ = [
+    "MESSAGE_BITS",
     "SimTask",
     "SimVehicle",
     "TestbedResult",
     "oracle_instance",
     "run_testbed",
+    "small_instance",
     "task_ids",
     "work_time_s",
 ]
@@ -63,6 +72,11 @@ __all__ = [
 _OPERATOR = 0
 _STATUS_KEY = "d2caf.Status"
 _MESSAGE_BYTES = {"d2caf.Status": 16, "d2caf.Task": 14, TASK_UPDATE_KEY: 6}
+MESSAGE_BITS = {"d2caf.Status": 124, "d2caf.Task": 112, TASK_UPDATE_KEY: 48}
+"""The largest size in bits of each message of the shipped ``d2caf`` set (its ``max_bits``): what
+the frame count packs (the core does not import the codecs, so they are stated here)."""
+_REACQUIRE_ONLY = frozenset({"reacquire"})
+_BOTH = frozenset({"reacquire", "identify"})
 
 
 @dataclass(frozen=True)
@@ -140,10 +154,24 @@ class TestbedResult:
     bytes_sent: int
     done_by: dict[TaskId, int] = field(default_factory=dict)
     allocators: dict[int, Allocator] = field(default_factory=dict)
+    frames_sent: int = 0
+    """Link-layer frames the messages went out in (one vehicle's messages of one step share)."""
+    link_bytes_sent: int = 0
+    """Bytes of those frames: headers, messages and CRC (what a link's statistics count)."""
 
     @property
     def duplicate_fraction(self) -> float:
         return self.duplicate_effort_s / self.vehicle_time_s if self.vehicle_time_s else 0.0
+
+    @property
+    def link_bytes_per_vehicle_per_min(self) -> float:
+        """Frame bytes sent per vehicle per minute, over the makespan (or the time simulated)."""
+        return self.link_bytes_sent * 60.0 / self.vehicle_time_s if self.vehicle_time_s else 0.0
+
+    @property
+    def message_bytes_per_vehicle_per_min(self) -> float:
+        """Message bytes alone (:attr:`bytes_sent`, no framing) per vehicle per minute."""
+        return self.bytes_sent * 60.0 / self.vehicle_time_s if self.vehicle_time_s else 0.0
 
 
 @dataclass
@@ -167,18 +195,49 @@ class _Medium:
     """Broadcast with a fixed delay, per-receiver loss and an optional blackout (seeded)."""
 
     def __init__(
-        self, rng: random.Random, loss: float, delay_s: float, blackout: tuple[float, float] | None
+        self,
+        rng: random.Random,
+        loss: float,
+        delay_s: float,
+        blackout: tuple[float, float] | None,
+        frame: FrameConfig | None = None,
     ):
         self.rng, self.loss, self.delay_s, self.blackout = rng, loss, delay_s, blackout
         self.queue: list[tuple[float, int, int, int, str, dict[str, Any]]] = []
         self.sent = self.lost = self.bytes = 0
         self._order = 0
+        self.frame = frame if frame is not None else FrameConfig()
+        # per (time, source): the message bits of each frame being filled
+        self._frames: dict[tuple[float, int], list[int]] = {}
+
+    def _pack(self, now_s: float, source: int, key: str) -> None:
+        frame = self.frame
+        capacity = 8 * (frame.frame_bytes - frame.crc_bytes - frame.tag_bytes)
+        capacity -= frame.header_bits(0)
+        bits = MESSAGE_BITS.get(key, 8 * _MESSAGE_BYTES.get(key, 8))
+        frames = self._frames.setdefault((now_s, source), [])
+        if frames and frames[-1] + bits <= capacity:
+            frames[-1] += bits
+        else:
+            frames.append(bits)
+
+    def frame_totals(self) -> tuple[int, int]:
+        """(frames sent, their bytes: header + messages rounded up to bytes + tag + CRC)."""
+        frame = self.frame
+        header, trailer = frame.header_bits(0), frame.crc_bytes + frame.tag_bytes
+        sizes = [
+            (header + bits + 7) // 8 + trailer
+            for frames in self._frames.values()
+            for bits in frames
+        ]
+        return len(sizes), sum(sizes)
 
     def broadcast(
         self, now_s: float, source: int, key: str, message: dict[str, Any], receivers: list[int]
     ) -> None:
         self.sent += 1
         self.bytes += _MESSAGE_BYTES.get(key, 8)
+        self._pack(now_s, source, key)
         dark = self.blackout is not None and self.blackout[0] <= now_s < self.blackout[1]
         for receiver in receivers:
             if receiver == source:
@@ -213,11 +272,14 @@ def run_testbed(
     work_noise: float = 0.0,
     blackout: tuple[float, float] | None = None,
     plan_params: PlanParams = DEFAULT_PLAN,
+    frame: FrameConfig | None = None,
 ) -> TestbedResult:
     """Run the squad until every task is done or ``max_time_s``; see the module documentation.
 
     ``work_noise``: the real work time is the planned one times a uniform factor in
     [1 - noise, 1 + noise]. ``blackout``: (start_s, end_s) in which every delivery is lost.
+    ``frame``: the link's frame layout the bytes on the link are counted with (default
+    ``FrameConfig()``: 32-byte frames, CRC-16, no tag).
     """
     if not 0.0 <= loss <= 1.0:
         raise UsageError(f"loss must be in [0, 1], got {loss}")
@@ -227,7 +289,7 @@ def run_testbed(
     if len(set(ids)) != len(ids) or any(not 1 <= i <= 63 for i in ids):
         raise UsageError(f"vehicle ids must be distinct and in 1..63, got {ids}")
     rng = random.Random(seed)
-    medium = _Medium(random.Random(rng.random()), loss, delay_s, blackout)
+    medium = _Medium(random.Random(rng.random()), loss, delay_s, blackout, frame)
     operator = TaskManager(MCM_TASKS, _OPERATOR)
     created = [
         operator.create(t.task_type, t.east_m, t.north_m, now_s=0.0, priority=t.priority)
@@ -351,6 +413,7 @@ def run_testbed(
 
     makespan = max(done_at.values()) if len(done_at) == total else None
     horizon = makespan if makespan is not None else now
+    frames_sent, link_bytes = medium.frame_totals()
     return TestbedResult(
         makespan_s=makespan,
         completed=len(done_at),
@@ -362,7 +425,40 @@ def run_testbed(
         bytes_sent=medium.bytes,
         done_by=done_by,
         allocators={a.spec.vehicle_id: a.allocator for a in agents.values()},
+        frames_sent=frames_sent,
+        link_bytes_sent=link_bytes,
     )
+
+
+def small_instance(
+    seed: int, *, vehicles: int = 4, tasks: int = 10, side_m: float = 1500.0
+) -> tuple[list[SimVehicle], list[SimTask]]:
+    """A seeded small instance: vehicles at 1, 1.5 or 2 m/s that reacquire and identify (every
+    third of four reacquires only), point tasks (reacquire or identify), all placed uniformly in a
+    ``side_m`` square. The same seed gives the same instance."""
+    if not 1 <= vehicles <= 63 or tasks < 0 or not side_m > 0:
+        raise UsageError(
+            f"small_instance: need 1..63 vehicles, tasks >= 0, side_m > 0; got {vehicles}, "
+            f"{tasks}, {side_m}"
+        )
+    rng = random.Random(seed)
+    fleet = [
+        SimVehicle(
+            i + 1,
+            rng.uniform(0, side_m),
+            rng.uniform(0, side_m),
+            rng.choice([1.0, 1.5, 2.0]),
+            _REACQUIRE_ONLY if i % 4 == 2 else _BOTH,
+        )
+        for i in range(vehicles)
+    ]
+    points = [
+        SimTask(
+            rng.choice(["reacquire", "identify"]), rng.uniform(0, side_m), rng.uniform(0, side_m)
+        )
+        for _ in range(tasks)
+    ]
+    return fleet, points
 
 
 def _learn(

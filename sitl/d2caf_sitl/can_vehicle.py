@@ -220,7 +220,10 @@ class CanVehicle:
             self._state = GuidanceState.TRANSIT
             self._last_cmd = LastCommand.GOTO
         elif name == "HOLD":
-            self.vehicle.go_to(Goal(here.east_m, here.north_m, here.depth_m, None, hold=True))
+            # hold where it believes it is
+            self.vehicle.go_to(
+                Goal(here.nav_east_m, here.nav_north_m, here.depth_m, None, hold=True)
+            )
             self._state = GuidanceState.HOLDING
             self._last_cmd = LastCommand.HOLD
         else:
@@ -269,9 +272,9 @@ class CanVehicle:
 
     def _nav(self) -> dict[str, float]:
         s = self.vehicle.state
-        return {
-            "east_m": s.east_m,
-            "north_m": s.north_m,
+        return {  # the navigated position, not the truth
+            "east_m": s.nav_east_m,
+            "north_m": s.nav_north_m,
             "depth_m": s.depth_m,
             "heading_deg": s.heading_deg % 360.0,
             "speed_mps": s.speed_mps,

@@ -167,9 +167,11 @@ class CclVehicle:
         return max(0, min(100, math.floor(self.vehicle.energy_left_pct + 1e-9)))
 
     def position_deg(self) -> tuple[float, float]:
-        """The vehicle's true latitude and longitude (the flat-earth projection of its state)."""
+        """The latitude and longitude it reports: its navigated position, not the truth."""
         state = self.vehicle.state
-        return local_to_latlon(self.datum_lat_deg, self.datum_lon_deg, state.east_m, state.north_m)
+        return local_to_latlon(
+            self.datum_lat_deg, self.datum_lon_deg, state.nav_east_m, state.nav_north_m
+        )
 
     def goal_deg(self) -> tuple[float, float]:
         """Latitude and longitude of the goal it is flying to, or its own position if none."""
@@ -179,7 +181,7 @@ class CclVehicle:
         return local_to_latlon(self.datum_lat_deg, self.datum_lon_deg, goal.east_m, goal.north_m)
 
     def state_fields(self, now_s: float) -> dict[str, Any]:
-        """The ``MDAT_STATE`` fields of its true state at ``now_s`` (before CCL quantisation)."""
+        """The ``MDAT_STATE`` fields of its state at ``now_s`` (before CCL quantisation)."""
         state = self.vehicle.state
         lat, lon = self.position_deg()
         goal_lat, goal_lon = self.goal_deg()

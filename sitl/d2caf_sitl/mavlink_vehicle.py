@@ -227,8 +227,9 @@ class MavlinkVehicle:
 
     @property
     def position_ll(self) -> tuple[float, float]:
+        """Where it reports being: its navigated position, not the truth."""
         s = self.vehicle.state
-        return local_to_latlon(*self.datum, s.east_m, s.north_m)
+        return local_to_latlon(*self.datum, s.nav_east_m, s.nav_north_m)
 
     def item_goal(self, item: MissionItem) -> tuple[float, float, float]:
         """(east_m, north_m, depth_m) of a navigation item."""

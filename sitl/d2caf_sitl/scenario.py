@@ -25,6 +25,7 @@ A scenario document (every key optional unless marked)::
         max_speed_mps: 2.5       # default: max(speed_mps, VehicleSpec default)
         battery_wh: 5000
         hotel_w: 15, propulsion_w: 30, max_turn_rate_dps: 10, max_depth_rate_mps: 0.5
+        nav_drift_pct: 0.3       # navigation drift, % of distance travelled (default 0: none)
         start: {east_m: 0, north_m: 0, depth_m: 0, heading_deg: 0}
 
 Errors are :class:`~d2caf.errors.ConfigError` whose message starts with the key path
@@ -95,8 +96,12 @@ class VehicleConfig:
     def detached(self) -> bool:
         return self.d2caf == "detached"
 
-    def make_vehicle(self) -> Vehicle | None:
-        """A :class:`Vehicle` at the start pose, full battery; ``None`` for a moored gateway."""
+    def make_vehicle(self, rng: random.Random | None = None) -> Vehicle | None:
+        """A :class:`Vehicle` at the start pose, full battery; ``None`` for a moored gateway.
+
+        ``rng`` draws its navigation error (``None``: perfect navigation, whatever
+        ``nav_drift_pct``).
+        """
         if self.spec is None:
             return None
         s = self.start
@@ -107,7 +112,7 @@ class VehicleConfig:
             heading_deg=s.heading_deg,
             energy_wh=self.spec.battery_wh,
         )
-        return Vehicle(self.spec, state)
+        return Vehicle(self.spec, state, rng=rng)
 
 
 @dataclass(frozen=True)
@@ -234,6 +239,7 @@ _SPEC_KEYS = (
     "arrival_radius_m",
     "current_east_mps",
     "current_north_mps",
+    "nav_drift_pct",
 )
 _VEHICLE_KEYS = (
     "name",

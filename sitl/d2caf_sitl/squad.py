@@ -156,6 +156,7 @@ class SquadSimulation:
         self._last_track: dict[str, tuple[float, float, float]] = {}
         self._phases: dict[str, tuple[TaskId | None, TaskPhase]] = {}
         self._modes: dict[str, str] = {}
+        self._started = False
         self._last_apps_s: float | None = None
         self.duplicate_effort_s = 0.0
         self.busy_s = 0.0
@@ -215,7 +216,7 @@ class SquadSimulation:
         return given if given is not None else 1.8 * self.sonar.range_m
 
     def _vehicle_node(self, config: VehicleConfig) -> _Node:
-        vehicle = config.make_vehicle()
+        vehicle = config.make_vehicle(rng=self.sim.rng(f"nav:{config.name}"))
         assert vehicle is not None
         model, plan = self._models(config)
         capabilities = frozenset(config.capabilities)
@@ -342,7 +343,12 @@ class SquadSimulation:
         )
 
     # -- running --------------------------------------------------------------------------------
-    def _schedule(self) -> None:
+    def start(self) -> None:
+        """Put the squad's periodic work on the kernel (``run`` does it; a caller that drives
+        ``sim.run`` itself, e.g. the topside server, calls this once first)."""
+        if self._started:
+            return
+        self._started = True
         sim, options = self.sim, self.options
         for name, node in self.nodes.items():
             self._place(node)
@@ -644,7 +650,7 @@ class SquadSimulation:
     ) -> SquadRun:
         """Run to the mission's end or ``until_s`` (default: the scenario's duration)."""
         end_s = self.scenario.duration_s if until_s is None else until_s
-        self._schedule()
+        self.start()
         if on_progress is not None:
             report = on_progress
             self.sim.every(60.0, lambda: report(self.sim.now_s), label="progress")

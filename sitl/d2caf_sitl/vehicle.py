@@ -7,16 +7,38 @@ the cube of the speed through the water, ``P = hotel_w + propulsion_w * (speed /
 It is sans-I/O and deterministic: :meth:`Vehicle.step` advances it by ``dt_s`` of simulated time.
 Positions are east/north metres from the scenario's datum, depth metres down, heading degrees
 clockwise from north.
+
+Navigation: a real vehicle does not know where it is; it dead-reckons (DVL-aided INS) and its
+estimate drifts from the truth. The state carries the true position (``east_m``, ``north_m``:
+physics, what the sensors see) and the navigated one (``nav_east_m``, ``nav_north_m``: truth plus
+a navigation error). Guidance steers on the navigated position, so the vehicle arrives where it
+*believes* the goal is, and the stubs report the navigated position, as a real vehicle would.
+With ``VehicleSpec.nav_drift_pct`` = p > 0 and a ``random.Random`` given to the vehicle, the
+error is a Gaussian random walk over the distance travelled over ground since the last fix,
+``s``: a step that takes ``s`` to ``s + d`` adds to each of the east and north errors an
+independent ``N(0, sigma**2)`` with ``sigma**2 = (p/100)**2 * ((s + d)**2 - s**2) / 2``
+(that is ``sigma = p/100 * sqrt(d * (s + d/2))``: the square root of the step's distance,
+scaled by that of the distance since the fix). The increments are independent and their variances add up
+whatever the step lengths, so the 2-D RMS error after ``D`` metres is exactly ``p`` % of ``D``
+(``sqrt(E[error_e**2 + error_n**2]) = p/100 * D``), the usual way INS drift is specified
+(0.1-1 % of distance travelled); the error's direction wanders. :meth:`Vehicle.fix` resets it (a
+GPS fix), which happens on its own whenever the vehicle is shallower than
+:data:`GPS_FIX_DEPTH_M` (its antenna is out of the water). No drift (``nav_drift_pct`` 0, or no
+random stream): the navigated position is the true one exactly.
 """
 
 from __future__ import annotations
 
 import math
+import random
 from dataclasses import dataclass, replace
 
 from d2caf.errors import ConfigError
 
-__all__ = ["Goal", "Vehicle", "VehicleSpec", "VehicleState"]
+__all__ = ["GPS_FIX_DEPTH_M", "Goal", "Vehicle", "VehicleSpec", "VehicleState"]
+
+GPS_FIX_DEPTH_M = 0.5
+"""Shallower than this the vehicle has a GPS fix: its navigation error is reset every step."""
 
 
 @dataclass(frozen=True)
@@ -35,6 +57,9 @@ class VehicleSpec:
     arrival_radius_m: float = 3.0
     current_east_mps: float = 0.0
     current_north_mps: float = 0.0
+    nav_drift_pct: float = 0.0
+    """Navigation drift: RMS position error, percent of the distance travelled since the last
+    fix (0: perfect navigation; a DVL-aided INS does 0.1-1 %)."""
 
     def __post_init__(self) -> None:
         for name in (
@@ -54,6 +79,14 @@ class VehicleSpec:
         for name in ("hotel_w", "propulsion_w"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name}: {getattr(self, name)} is negative")
+        drift = self.nav_drift_pct
+        if (
+            isinstance(drift, bool)
+            or not isinstance(drift, int | float)
+            or not math.isfinite(drift)
+            or not 0 <= drift <= 100
+        ):
+            raise ConfigError(f"nav_drift_pct: {drift!r} is not a percentage from 0 to 100")
 
     def power_w(self, speed_mps: float) -> float:
         return self.hotel_w + self.propulsion_w * (speed_mps / self.cruise_speed_mps) ** 3
@@ -69,6 +102,25 @@ class VehicleState:
     speed_mps: float = 0.0
     energy_wh: float = 1000.0
     distance_m: float = 0.0
+    nav_error_east_m: float = 0.0
+    """Navigated minus true position, east (see the module documentation)."""
+    nav_error_north_m: float = 0.0
+    nav_since_fix_m: float = 0.0
+    """Distance travelled over ground since the last navigation fix."""
+
+    @property
+    def nav_east_m(self) -> float:
+        """Where the vehicle believes it is, east (the truth plus its navigation error)."""
+        return self.east_m + self.nav_error_east_m
+
+    @property
+    def nav_north_m(self) -> float:
+        return self.north_m + self.nav_error_north_m
+
+    @property
+    def nav_error_m(self) -> float:
+        """How far the navigated position is from the truth."""
+        return math.hypot(self.nav_error_east_m, self.nav_error_north_m)
 
 
 @dataclass(frozen=True)
@@ -84,12 +136,22 @@ class Goal:
 
 
 class Vehicle:
-    """One simulated vehicle: state, spec and the goal it is flying to."""
+    """One simulated vehicle: state, spec and the goal it is flying to.
 
-    def __init__(self, spec: VehicleSpec | None = None, state: VehicleState | None = None) -> None:
+    ``rng`` draws the navigation error (``None``: none, whatever ``spec.nav_drift_pct``).
+    """
+
+    def __init__(
+        self,
+        spec: VehicleSpec | None = None,
+        state: VehicleState | None = None,
+        *,
+        rng: random.Random | None = None,
+    ) -> None:
         self.spec = spec or VehicleSpec()
         self.state = state or VehicleState(energy_wh=self.spec.battery_wh)
         self.goal: Goal | None = None
+        self.rng = rng
 
     # -- guidance ---------------------------------------------------------------------------------
     def go_to(self, goal: Goal) -> None:
@@ -107,11 +169,29 @@ class Vehicle:
     def depleted(self) -> bool:
         return self.state.energy_wh <= 0.0
 
+    @property
+    def drifting(self) -> bool:
+        """Whether its navigation error grows (a drift rate and a random stream)."""
+        return self.rng is not None and self.spec.nav_drift_pct > 0
+
     def distance_to(self, east_m: float, north_m: float) -> float:
+        """Distance to a point as the vehicle believes it (from its navigated position)."""
+        s = self.state
+        return math.hypot(east_m - s.nav_east_m, north_m - s.nav_north_m)
+
+    def true_distance_to(self, east_m: float, north_m: float) -> float:
+        """Distance to a point from its true position (physics: sensors, ranges)."""
         return math.hypot(east_m - self.state.east_m, north_m - self.state.north_m)
+
+    def fix(self) -> None:
+        """A position fix (GPS at the surface): the navigated position becomes the true one."""
+        self.state = replace(
+            self.state, nav_error_east_m=0.0, nav_error_north_m=0.0, nav_since_fix_m=0.0
+        )
 
     @property
     def arrived(self) -> bool:
+        """At the goal as far as it knows (navigated position within the arrival radius)."""
         goal = self.goal
         if goal is None:
             return False
@@ -133,6 +213,7 @@ class Vehicle:
 
     def _step(self, dt: float) -> None:
         spec, state, goal = self.spec, self.state, self.goal
+        here_east, here_north = state.nav_east_m, state.nav_north_m  # guidance: where it believes
         heading = state.heading_deg
         depth = state.depth_m
         target_speed = 0.0
@@ -142,9 +223,7 @@ class Vehicle:
             wanted = min(max(wanted, 0.0), spec.max_speed_mps)
             if distance > spec.arrival_radius_m:
                 bearing = (
-                    math.degrees(
-                        math.atan2(goal.east_m - state.east_m, goal.north_m - state.north_m)
-                    )
+                    math.degrees(math.atan2(goal.east_m - here_east, goal.north_m - here_north))
                     % 360.0
                 )
                 turn = (bearing - heading + 180.0) % 360.0 - 180.0
@@ -164,6 +243,18 @@ class Vehicle:
         east_step = (speed * math.sin(rad) + spec.current_east_mps) * dt
         north_step = (speed * math.cos(rad) + spec.current_north_mps) * dt
         energy = max(0.0, state.energy_wh - spec.power_w(speed) * dt / 3600.0)
+        travelled = math.hypot(east_step, north_step)
+        error_east, error_north = state.nav_error_east_m, state.nav_error_north_m
+        since_fix = state.nav_since_fix_m + travelled
+        if depth < GPS_FIX_DEPTH_M:
+            error_east, error_north, since_fix = 0.0, 0.0, 0.0
+        elif self.rng is not None and self.drifting and travelled > 0:
+            # per axis, variance (p * s)**2 / 2 at s metres since the fix: add its increment
+            before = state.nav_since_fix_m
+            rate = spec.nav_drift_pct / 100.0
+            sigma = rate * math.sqrt((since_fix * since_fix - before * before) / 2.0)
+            error_east += self.rng.gauss(0.0, sigma)
+            error_north += self.rng.gauss(0.0, sigma)
         self.state = replace(
             state,
             time_s=state.time_s + dt,
@@ -173,5 +264,8 @@ class Vehicle:
             heading_deg=heading,
             speed_mps=speed,
             energy_wh=energy,
-            distance_m=state.distance_m + math.hypot(east_step, north_step),
+            distance_m=state.distance_m + travelled,
+            nav_error_east_m=error_east,
+            nav_error_north_m=error_north,
+            nav_since_fix_m=since_fix,
         )

@@ -12,9 +12,18 @@ from d2caf.allocation.base import Allocator
 from d2caf.allocation.lalliance import LAllianceAllocator
 from d2caf.allocation.oracle import OracleAllocator, solve_makespan
 from d2caf.allocation.solo import SoloScheduler
-from d2caf.allocation.testbed import SimTask, SimVehicle, oracle_instance, run_testbed
-from d2caf.errors import ConfigError
+from d2caf.allocation.testbed import (
+    MESSAGE_BITS,
+    SimTask,
+    SimVehicle,
+    oracle_instance,
+    run_testbed,
+    small_instance,
+)
+from d2caf.errors import ConfigError, UsageError
+from d2caf.link.frames import FrameConfig
 from d2caf.tasks import TaskId
+from d2caf_codecs.sets import d2caf_message_set
 
 BOTH = frozenset({"reacquire", "identify"})
 
@@ -99,3 +108,43 @@ def test_learned_task_times_come_from_observed_outcomes() -> None:
     assert isinstance(allocator, LAllianceAllocator)
     learned = {key for key in allocator._durations}  # own and teammates' outcomes
     assert any(vehicle != 1 for vehicle, _ in learned)
+
+
+def test_small_instance_is_the_seeded_scenario_of_these_tests() -> None:
+    for seed in (1, 9):
+        assert small_instance(seed) == scenario(seed)
+    assert small_instance(2) != small_instance(3)
+    fleet, points = small_instance(1, vehicles=8, tasks=3)
+    assert [v.capabilities for v in fleet].count(frozenset({"reacquire"})) == 2
+    assert len(points) == 3
+    with pytest.raises(UsageError, match=r"1\.\.63 vehicles"):
+        small_instance(1, vehicles=0)
+
+
+def test_message_bits_are_the_shipped_specs_largest_sizes() -> None:
+    messages = {m.key: m.max_bits for m in d2caf_message_set().messages}
+    assert {key: messages[key] for key in MESSAGE_BITS} == MESSAGE_BITS
+
+
+def test_link_bytes_count_frames_around_the_messages() -> None:
+    vehicles, tasks = scenario(3)
+    result = run_testbed(vehicles, tasks, lambda v: LAllianceAllocator(), seed=3)
+    assert result.makespan_s is not None
+    # a frame carries at least one message, and at most 32 bytes of header, messages and CRC
+    assert 0 < result.frames_sent <= result.messages_sent
+    assert result.link_bytes_sent <= 32 * result.frames_sent
+    smallest = (26 + 48 + 7) // 8 + 2  # one TaskUpdate alone
+    assert result.link_bytes_sent >= smallest * result.frames_sent
+    minutes = 4 * result.makespan_s / 60.0
+    assert result.link_bytes_per_vehicle_per_min == pytest.approx(result.link_bytes_sent / minutes)
+    assert result.message_bytes_per_vehicle_per_min == pytest.approx(result.bytes_sent / minutes)
+    # a tag adds its bytes to every frame; smaller frames need more of them
+    tagged = run_testbed(
+        vehicles,
+        tasks,
+        lambda v: LAllianceAllocator(),
+        seed=3,
+        frame=FrameConfig(auth_key=bytes(32)),
+    )
+    assert tagged.frames_sent >= result.frames_sent
+    assert tagged.link_bytes_sent >= result.link_bytes_sent + 4 * result.frames_sent

@@ -25,6 +25,7 @@ from d2caf_sitl.mcm import (
     lawnmower,
 )
 from d2caf_sitl.scenario import load_default_scenario, load_scenario
+from d2caf_sitl.squad import SquadSimulation
 from d2caf_sitl.vehicle import Goal, Vehicle, VehicleSpec, VehicleState
 
 # --------------------------------------------------------------------------- kernel
@@ -366,6 +367,7 @@ def test_default_scenario_loads() -> None:
     assert scenario.vehicle("gateway-1").make_vehicle() is None
     survey = scenario.vehicle("survey-1").make_vehicle()
     assert survey is not None and survey.spec.cruise_speed_mps == 2.0
+    assert survey.spec.nav_drift_pct == 0.0  # the survey vehicle navigates perfectly
 
 
 def _minimal() -> dict[str, Any]:
@@ -427,6 +429,8 @@ def _set(doc: dict[str, Any], path: tuple[Any, ...], value: Any) -> dict[str, An
         (("vehicles", 2, "via"), "s", r"^vehicles\[2\]\.via: "),
         (("vehicles", 2, "capabilities"), ["sweep"], r"^vehicles\[2\]\.capabilities\[0\]: "),
         (("vehicles", 2, "battery_wh"), 0, r"^vehicles\[2\]\.battery_wh: "),
+        (("vehicles", 2, "nav_drift_pct"), -0.5, r"^vehicles\[2\]\.nav_drift_pct: "),
+        (("vehicles", 0, "nav_drift_pct"), "low", r"^vehicles\[0\]\.nav_drift_pct: "),
         (("vehicles", 2, "start"), {"east_m": 1, "up_m": 2}, r"^vehicles\[2\]\.start\.up_m: "),
         (("vehicles", 1, "node_id"), 1, r"^vehicles\[1\]\.node_id: "),
         (("area", "east_max_m"), -5, r"^area\.east_max_m: "),
@@ -440,6 +444,34 @@ def _set(doc: dict[str, Any], path: tuple[Any, ...], value: Any) -> dict[str, An
 def test_broken_scenarios_name_the_key(path: tuple[Any, ...], value: Any, message: str) -> None:
     with pytest.raises(ConfigError, match=message):
         load_scenario(_set(_minimal(), path, value))
+
+
+def test_nav_drift_is_per_vehicle_and_needs_a_random_stream() -> None:
+    doc = _minimal()
+    doc["vehicles"][2]["nav_drift_pct"] = 0.5
+    scenario = load_scenario(doc)
+    assert scenario.vehicle("s").spec == VehicleSpec(cruise_speed_mps=2.0, max_speed_mps=2.5)
+    spec = scenario.vehicle("r").spec
+    assert spec is not None and spec.nav_drift_pct == 0.5
+    # the simulator gives each vehicle its own stream; without one it navigates perfectly
+    drifting = scenario.vehicle("r").make_vehicle(rng=random.Random(1))
+    perfect = scenario.vehicle("r").make_vehicle()
+    assert drifting is not None and drifting.drifting
+    assert perfect is not None and not perfect.drifting
+
+
+def test_the_squad_gives_each_vehicle_its_own_navigation_stream() -> None:
+    doc = _minimal()
+    doc["vehicles"][2]["nav_drift_pct"] = 0.5
+    squad = SquadSimulation(load_scenario(doc), seed=5)
+    try:
+        for name, node in squad.nodes.items():
+            assert node.vehicle is not None
+            assert node.vehicle.rng is squad.sim.rng(f"nav:{name}")
+        drifting = squad.nodes["r"].vehicle
+        assert drifting is not None and drifting.drifting
+    finally:
+        squad.close()
 
 
 def test_missing_keys_are_named() -> None:

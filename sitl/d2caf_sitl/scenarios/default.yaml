@@ -1,6 +1,10 @@
 # The default SITL scenario: one survey vehicle, three reacquisition vehicles (one MAVLink, one
 # CAN, one REMUS-like operated in detached mode through CCL from the gateway buoy), and the
 # gateway buoy, over a 2 km x 1.5 km area (3 km²) with 10 mines and some clutter.
+# Navigation is perfect here (nav_drift_pct 0, the default). Give a vehicle e.g. nav_drift_pct: 0.3
+# to make it dead-reckon (RMS error 0.3 % of the distance run since its last surface GPS fix): it
+# then reaches where it believes a contact is, the sensor looks from where it really is, and some
+# contacts are missed.
 name: default
 seed: 1
 duration_s: 21600          # 6 h
