@@ -49,7 +49,7 @@ class Agent:
         dictionary: TaskDictionary,
         *,
         status_period_s: float = 60.0,
-        progress_step_pct: float = 25.0,
+        progress_step_pct: float = 50.0,
     ) -> None:
         self.name = name
         self.vehicle_id = vehicle_id

@@ -1,8 +1,10 @@
 """The ``d2caf`` command line.
 
-``d2caf spec list | show MESSAGE [--bits] | check FILE``, ``d2caf encode MESSAGE JSON`` and
-``d2caf decode MESSAGE HEX``. ``--spec FILE`` adds the messages of an external spec. Errors print
-one line naming the field and value and exit non-zero; no traceback.
+``d2caf spec list | show MESSAGE [--bits] | check FILE``, ``d2caf encode MESSAGE JSON``,
+``d2caf decode MESSAGE HEX``, ``d2caf rpc METHOD [JSON]`` (the operator interface of a running
+instance) and ``d2caf keys NAME`` (CURVE key pairs for it). ``--spec FILE`` adds the messages of
+an external spec. Errors print one line naming the field and value and exit non-zero; no
+traceback.
 """
 
 from __future__ import annotations
@@ -204,6 +206,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_topside(args: argparse.Namespace) -> int:
+    from d2caf.topside import run_topside
+
+    # the JSON-RPC server, when the configuration has an rpc section, is run by the runner
+    return run_topside(args.config, port=args.port, duration_s=args.duration)
+
+
 def cmd_sim(args: argparse.Namespace) -> int:
     from d2caf.plugins import registry
 
@@ -217,8 +226,48 @@ def cmd_sim(args: argparse.Namespace) -> int:
         duration_s=args.duration,
         quiet=args.quiet,
         pace=args.pace,
+        topside=args.topside,
+        port=args.port,
     )
     return 0 if report.get("mission_complete_s") is not None or args.duration else EXIT_ERROR
+
+
+def cmd_rpc(args: argparse.Namespace) -> int:
+    from d2caf.rpc import RpcClient, RpcError, load_keys, load_public_key
+
+    params: Any = None
+    if args.params is not None:
+        try:
+            params = json.loads(_read_argument(args.params))
+        except json.JSONDecodeError as exc:
+            raise CliError(f"JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
+        if not isinstance(params, list | dict):
+            raise CliError("JSON: the parameters are an array or an object")
+    if args.key is not None and args.server_key is None:
+        raise CliError("--key: give --server-key too (the server's NAME.key)")
+    server_key = None if args.server_key is None else load_public_key(args.server_key)
+    client_keys = None if args.key is None else load_keys(args.key)
+    if server_key is not None and client_keys is None:
+        raise CliError("--server-key: give --key too (your NAME.key_secret)")
+    with RpcClient(
+        args.endpoint, server_key=server_key, client_keys=client_keys, timeout_s=args.timeout
+    ) as client:
+        try:
+            result = client.call(args.method, params)
+        except RpcError as exc:
+            print(f"d2caf: error: {exc}", file=sys.stderr)
+            return EXIT_ERROR
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+def cmd_keys(args: argparse.Namespace) -> int:
+    from d2caf.rpc import load_public_key, make_keys
+
+    public, secret = make_keys(args.name, args.dir)
+    print(f"public key {public} ({load_public_key(public).decode()})")
+    print(f"secret key {secret} (keep it; give the public key to the other side)")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -276,8 +325,40 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument(
         "--pace", type=float, metavar="N", help="run at N times real time (default: flat out)"
     )
+    sim.add_argument(
+        "--topside",
+        action="store_true",
+        help="serve the web page of the running simulation (paced: --pace, default 10)",
+    )
+    sim.add_argument("--port", type=int, default=8080, help="web page port (with --topside)")
     sim.add_argument("--simulator", default="sitl", help=argparse.SUPPRESS)
     sim.set_defaults(handler=cmd_sim)
+
+    topside = commands.add_parser(
+        "topside", help="run a topside instance (no agent) and serve its web page"
+    )
+    topside.add_argument("config", help="the instance configuration (YAML), with no agents")
+    topside.add_argument("--port", type=int, default=8080, help="web page port on 127.0.0.1")
+    topside.add_argument("--duration", type=float, help="stop after this many seconds")
+    topside.set_defaults(handler=cmd_topside)
+
+    rpc = commands.add_parser("rpc", help="call the operator interface (JSON-RPC) of an instance")
+    rpc.add_argument("method", help="e.g. instance.status, tasks.list, tasks.inject, rpc.methods")
+    rpc.add_argument(
+        "params",
+        nargs="?",
+        help="parameters: a JSON array or object, - for standard input, or @FILE",
+    )
+    rpc.add_argument("--endpoint", default="tcp://127.0.0.1:5580", help="the instance's rpc.bind")
+    rpc.add_argument("--server-key", metavar="FILE", help="the server's public key (NAME.key)")
+    rpc.add_argument("--key", metavar="FILE", help="your key pair (NAME.key_secret)")
+    rpc.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the answer")
+    rpc.set_defaults(handler=cmd_rpc)
+
+    keys = commands.add_parser("keys", help="make a CURVE key pair for the operator interface")
+    keys.add_argument("name", help="writes NAME.key (public) and NAME.key_secret")
+    keys.add_argument("--dir", default=".", help="where to write them (default: here)")
+    keys.set_defaults(handler=cmd_keys)
 
     encode = with_spec(commands.add_parser("encode", help="JSON -> hex"))
     encode.add_argument("message")

@@ -23,7 +23,10 @@ Shape (every section but ``instance`` is optional)::
     coalition: {sync_period_s: 30, consensus_window_s: 120, member_timeout_s: 900, max_sync_s: 1800}
     allocator: {kind: lalliance, ...}
     agents: [{name: auv, vehicle_id: 3, adapter: {kind: mavlink, url: "udpin:0.0.0.0:14550"}}]
-    rpc: {bind: "tcp://127.0.0.1:5580"}
+    rpc: {bind: "tcp://127.0.0.1:5580", pub: "tcp://127.0.0.1:5581", max_message_bytes: 65536}
+    # any address but loopback needs CURVE keys (``d2caf keys NAME``):
+    #   rpc: {bind: "tcp://*:5580", curve: {server_secret_key_file: keys/server.key_secret,
+    #                                       allowed_clients: [keys/operator.key, "<Z85 key>"]}}
     status_period_s: 60
 
 No agent means topside mode: the instance listens, relays and serves the operator interface.
@@ -47,13 +50,17 @@ __all__ = [
     "AgentConfig",
     "CoalitionConfig",
     "CollaboratorConfig",
+    "CurveConfig",
     "InstanceConfig",
     "PluginRef",
     "RpcConfig",
     "StreamConfig",
     "WorldConfig",
+    "endpoint_is_local",
     "load_config",
     "parse_config",
+    "read_key_file",
+    "z85_key",
 ]
 
 _FRAME_KEYS = {
@@ -117,8 +124,81 @@ class AgentConfig:
 
 
 @dataclass(frozen=True)
+class CurveConfig:
+    """ZeroMQ CURVE for the operator interface: the server's secret key and the allow-list.
+
+    Keys are Z85 text (40 characters), as ``d2caf keys`` writes them."""
+
+    server_secret_key: bytes = field(repr=False)
+    allowed_clients: tuple[bytes, ...] = ()
+
+
+@dataclass(frozen=True)
 class RpcConfig:
+    """The operator interface (JSON-RPC 2.0 over ZeroMQ, :mod:`d2caf.rpc`).
+
+    ``bind``: the ROUTER endpoint of requests; ``pub``: the PUB endpoint of task and
+    collaborator events (``None``: no PUB socket). Binding anything but a loopback address
+    (:func:`endpoint_is_local`) requires ``curve``. ``allow_unauthenticated_writes`` lets
+    clients without a CURVE key inject and cancel tasks; loopback only."""
+
     bind: str = "tcp://127.0.0.1:5580"
+    pub: str | None = None
+    curve: CurveConfig | None = None
+    max_message_bytes: int = 65536
+    allow_unauthenticated_writes: bool = False
+
+
+_LOCAL_HOSTS = frozenset({"127.0.0.1", "localhost", "::1", "[::1]"})
+_Z85 = frozenset(
+    "0123456789abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ.-:+=^!/*?&<>()[]{}@%$#"
+)
+_MAX_MESSAGE_BYTES = 16 * 1024 * 1024
+
+
+def endpoint_host(endpoint: str) -> str | None:
+    """The host of a ``tcp://HOST:PORT`` endpoint; ``None`` for other transports."""
+    scheme, sep, rest = endpoint.partition("://")
+    if not sep or scheme != "tcp":
+        return None
+    host, _, _port = rest.rpartition(":")
+    return host
+
+
+def endpoint_is_local(endpoint: str) -> bool:
+    """Whether only this machine can reach ``endpoint``: ``tcp://`` on 127.0.0.1, localhost or
+    ::1 exactly, or ``ipc://`` / ``inproc://``. Other loopback addresses (127.0.0.2) count as
+    remote: the rule is about what the configuration says, not about routing tables."""
+    scheme = endpoint.partition("://")[0]
+    if scheme in ("ipc", "inproc"):
+        return True
+    return endpoint_host(endpoint) in _LOCAL_HOSTS
+
+
+def z85_key(text: str) -> bytes | None:
+    """A CURVE key as Z85 text (40 characters), or ``None`` if ``text`` is not one."""
+    text = text.strip()
+    if len(text) == 40 and set(text) <= _Z85:
+        return text.encode("ascii")
+    return None
+
+
+def read_key_file(path: Path, which: str) -> bytes:
+    """The ``public-key`` or ``secret-key`` of a ZeroMQ certificate file (``d2caf keys``).
+
+    Raises ``ValueError`` saying what is wrong."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"cannot read {path}: {getattr(exc, 'strerror', None) or exc}") from None
+    for line in text.splitlines():
+        name, sep, value = line.strip().partition("=")
+        if sep and name.strip() == which:
+            key = z85_key(value.strip().strip('"'))
+            if key is None:
+                raise ValueError(f"{path}: {which} is not a 40-character Z85 key")
+            return key
+    raise ValueError(f"{path}: no {which} (not a ZeroMQ certificate file?)")
 
 
 @dataclass(frozen=True)
@@ -383,8 +463,7 @@ def parse_config(
 
     rpc: RpcConfig | None = None
     if "rpc" in doc:
-        rpc_doc = check.mapping(doc["rpc"], "rpc", known={"bind"})
-        rpc = RpcConfig(check.text(rpc_doc, "bind", "rpc", default="tcp://127.0.0.1:5580"))
+        rpc = _rpc(check, doc["rpc"], environ)
     status_period_s = check.number(doc, "status_period_s", "", default=60.0)
 
     if check.errors:
@@ -458,6 +537,133 @@ def _stream(
     if transport is None:
         return None
     return StreamConfig(name, transport, message_set, frame_doc, queues, interval)
+
+
+_RPC_KEYS = {"bind", "pub", "curve", "max_message_bytes", "allow_unauthenticated_writes"}
+_CURVE_KEYS = {"server_secret_key_file", "server_secret_key_env", "allowed_clients"}
+
+
+def _endpoint(check: _Checker, value: Any, path: str) -> str:
+    if not isinstance(value, str):
+        check.fail(path, f"expected an endpoint like tcp://127.0.0.1:5580, got {_show(value)}")
+        return ""
+    scheme, sep, rest = value.partition("://")
+    if not sep or scheme not in ("tcp", "ipc", "inproc") or not rest:
+        check.fail(path, f"{value!r} is not a tcp://, ipc:// or inproc:// endpoint")
+        return ""
+    if scheme == "tcp":
+        host, colon, port = rest.rpartition(":")
+        if not colon or not host or not (port == "*" or (port.isdigit() and 0 < int(port) < 65536)):
+            check.fail(path, f"{value!r}: expected tcp://HOST:PORT (PORT 1..65535 or *)")
+            return ""
+    return value
+
+
+def _rpc(check: _Checker, value: Any, environ: Mapping[str, str]) -> RpcConfig | None:
+    doc = check.mapping(value, "rpc", known=_RPC_KEYS)
+    bind = _endpoint(check, doc.get("bind", RpcConfig.bind), "rpc.bind")
+    pub = None if doc.get("pub") is None else _endpoint(check, doc["pub"], "rpc.pub")
+    if pub and pub == bind and not pub.endswith(":*"):
+        check.fail("rpc.pub", f"{pub!r} is also rpc.bind")
+    size = check.integer(
+        doc, "max_message_bytes", "rpc", low=256, high=_MAX_MESSAGE_BYTES, default=65536
+    )
+    writes = doc.get("allow_unauthenticated_writes", False)
+    if not isinstance(writes, bool):
+        check.fail(
+            "rpc.allow_unauthenticated_writes", f"expected true or false, got {_show(writes)}"
+        )
+        writes = False
+    curve = None if doc.get("curve") is None else _curve(check, doc["curve"], environ)
+    if doc.get("curve") is None:  # (a curve section with errors has reported them)
+        for key, endpoint in (("bind", bind), ("pub", pub)):
+            if endpoint and not endpoint_is_local(endpoint):
+                check.fail(
+                    f"rpc.{key}",
+                    f"{endpoint!r} is not a loopback address (127.0.0.1, localhost, ::1): "
+                    "listening there requires rpc.curve with allowed_clients",
+                )
+    if writes:
+        for key, endpoint in (("bind", bind), ("pub", pub)):
+            if endpoint and not endpoint_is_local(endpoint):
+                check.fail(
+                    "rpc.allow_unauthenticated_writes",
+                    f"only for a loopback rpc.{key} ({endpoint!r} is not one)",
+                )
+    return RpcConfig(bind, pub, curve, size, writes)
+
+
+def _curve(check: _Checker, value: Any, environ: Mapping[str, str]) -> CurveConfig | None:
+    path = "rpc.curve"
+    doc = check.mapping(value, path, known=_CURVE_KEYS)
+    if not doc:
+        if isinstance(value, Mapping):
+            check.fail(f"{path}.server_secret_key_file", "missing")
+        return None
+    secret: bytes | None = None
+    key_file, key_env = doc.get("server_secret_key_file"), doc.get("server_secret_key_env")
+    if key_file is not None and key_env is not None:
+        check.fail(
+            f"{path}.server_secret_key_file",
+            "give server_secret_key_file or server_secret_key_env, not both",
+        )
+    elif key_file is not None:
+        where = f"{path}.server_secret_key_file"
+        if not isinstance(key_file, str) or not key_file:
+            check.fail(where, f"expected a file name, got {_show(key_file)}")
+        else:
+            try:
+                secret = read_key_file(_resolve(check.base, key_file), "secret-key")
+            except ValueError as exc:
+                check.fail(where, str(exc))
+    elif key_env is not None:
+        where = f"{path}.server_secret_key_env"
+        if not isinstance(key_env, str) or key_env not in environ:
+            check.fail(where, f"environment variable {key_env!r} is not set")
+        else:
+            secret = z85_key(environ[key_env])
+            if secret is None:
+                check.fail(where, f"${key_env} is not a 40-character Z85 secret key")
+    else:
+        check.fail(f"{path}.server_secret_key_file", "missing (or server_secret_key_env)")
+    allowed: list[bytes] = []
+    clients = doc.get("allowed_clients")
+    where = f"{path}.allowed_clients"
+    if isinstance(clients, str):
+        clients = [clients]
+    if not isinstance(clients, list) or not clients:
+        check.fail(
+            where,
+            "expected a non-empty list of client public keys (Z85) or key files, "
+            f"got {_show(clients)}",
+        )
+        clients = []
+    for index, entry in enumerate(clients):
+        item = f"{where}[{index}]"
+        if not isinstance(entry, str) or not entry:
+            check.fail(item, f"expected a public key or a key file, got {_show(entry)}")
+            continue
+        key = z85_key(entry)
+        if key is not None:
+            allowed.append(key)
+            continue
+        file = _resolve(check.base, entry)
+        files = sorted(file.glob("*.key")) if file.is_dir() else [file]
+        if not files:
+            check.fail(item, f"{file}: a directory without *.key files")
+        for one in files:
+            try:
+                allowed.append(read_key_file(one, "public-key"))
+            except ValueError as exc:
+                check.fail(item, f"not a 40-character Z85 key, and {exc}")
+    if secret is None:
+        return None
+    return CurveConfig(secret, tuple(dict.fromkeys(allowed)))
+
+
+def _resolve(base: Path, name: str) -> Path:
+    path = Path(name).expanduser()
+    return path if path.is_absolute() else base / path
 
 
 def _check_frame(check: _Checker, frame_doc: Mapping[str, Any], path: str) -> None:

@@ -124,7 +124,7 @@ GROUPS: dict[str, PluginGroup] = {
             _check_callable,
             {"sitl": "d2caf_sitl.cli:run_sim"},
             "what `d2caf sim` runs: a callable (scenario_path, *, seed, allocator, report_path,"
-            " plot_path, duration_s, quiet, pace) -> report",
+            " plot_path, duration_s, quiet, pace, topside, port) -> report",
         ),
         PluginGroup(
             "tasks",

@@ -2,7 +2,9 @@
 
 It owns the wall clock and the signals: it calls :meth:`Application.step` with the time, sleeps
 until there is more to do, logs what happened as JSON lines, and on SIGINT or SIGTERM closes the
-instance cleanly (frame counters persisted, store flushed, transports closed).
+instance cleanly (frame counters persisted, store flushed, transports closed). With an ``rpc``
+section in the configuration it also serves the operator interface (:mod:`d2caf.rpc`), polled
+between steps: requests are answered within one poll period (20 ms).
 """
 
 from __future__ import annotations
@@ -17,6 +19,9 @@ from collections.abc import Callable
 from typing import Any, TextIO
 
 from d2caf.app import Application
+from d2caf.errors import D2cafError
+from d2caf.operator import OperatorService
+from d2caf.rpc import RpcServer
 
 __all__ = ["JsonLog", "run", "run_instance"]
 
@@ -43,8 +48,12 @@ async def run_instance(
     log: JsonLog,
     clock: Callable[[], float] = time.time,
     duration_s: float | None = None,
+    rpc: RpcServer | None = None,
 ) -> None:
-    """Step the instance until ``stop`` is set (or ``duration_s`` passed); then close it."""
+    """Step the instance until ``stop`` is set (or ``duration_s`` passed); then close it.
+
+    The operator interface is served when the configuration has an ``rpc`` section (or
+    ``rpc`` is given: a server built by the caller, closed here too)."""
     started = clock()
     log(
         "started",
@@ -54,11 +63,25 @@ async def run_instance(
         streams=list(app.comms.streams()),
     )
     try:
+        if rpc is None and app.config.rpc is not None:
+            rpc = RpcServer(OperatorService(app), app.config.rpc)
+        if rpc is not None:
+            log(
+                "rpc_listening",
+                endpoint=rpc.endpoint,
+                pub=rpc.pub_endpoint,
+                curve=rpc.config.curve is not None,
+            )
         while not stop.is_set():
             now = clock()
             if duration_s is not None and now - started >= duration_s:
                 break
             report = app.step(now)
+            if rpc is not None:
+                try:
+                    rpc.poll(now)
+                except D2cafError as exc:  # a socket error must not stop the instance
+                    log("error", detail=f"rpc: {exc}")
             for seq in report.recorded:
                 log("recorded", seq=seq)
             for stream, counter, nbytes in report.link.sent:
@@ -71,6 +94,8 @@ async def run_instance(
             with contextlib.suppress(TimeoutError):  # the usual case: time to step again
                 await asyncio.wait_for(stop.wait(), timeout=wait_s)
     finally:
+        if rpc is not None:
+            rpc.close()
         app.close(clock())
         log("stopped", instance=app.id)
 

@@ -33,6 +33,8 @@ def run_sim(
     duration_s: float | None = None,
     quiet: bool = False,
     pace: float | None = None,
+    topside: bool = False,
+    port: int = 8080,
     console: Console | None = None,
 ) -> dict[str, Any]:
     """Run one simulation; return its report (also written to ``report_path``)."""
@@ -40,7 +42,11 @@ def run_sim(
     squad = SquadSimulation(scenario, seed=seed, options=SquadOptions(allocator=allocator))
     end_s = scenario.duration_s if duration_s is None else duration_s
     out = console or Console(stderr=True)
-    if quiet:
+    if topside:
+        from d2caf_sitl.topside import serve_simulation
+
+        run = serve_simulation(squad, pace=pace or 10.0, port=port, until_s=end_s)
+    elif quiet:
         run = squad.run(end_s, pace=pace)
     else:
         with Progress(

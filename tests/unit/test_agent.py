@@ -263,20 +263,20 @@ def test_a_restarted_instance_takes_up_the_task_its_vehicle_still_flies(tmp_path
     )
     task = first.inject_task("identify", 600.0, 0.0, now_s=0.0)
     first.execute("auv", task.id, now_s=1.0)
-    run([first], 2.0, 100.0)
+    run([first], 2.0, 200.0)
     assert first.tasks is not None
     held = first.tasks.get(task.id)
-    assert held is not None and held.state is TaskState.ACTIVE and held.progress_pct > 20
+    assert held is not None and held.state is TaskState.ACTIVE and held.progress_pct >= 50
     # no close: the process died; the vehicle flies on
     second = Application.build(
         config, plugins=registry, transports={"acoustic": MediumHub(IdealMedium()).transport(1)}
     )
-    run([second], 101.0, 102.0)
+    run([second], 201.0, 202.0)
     adapter = second.agents[0].adapter
     assert adapter.busy and adapter.progress.task_id == task.id
     assert adapter.progress.progress_pct >= held.progress_pct
-    run([second], 103.0, 500.0)
+    run([second], 203.0, 600.0)
     assert second.tasks is not None
     done = second.tasks.get(task.id)
     assert done is not None and done.state is TaskState.DONE
-    second.close(501.0)
+    second.close(601.0)

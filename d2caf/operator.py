@@ -1,0 +1,301 @@
+"""The operator's view of one instance (paper III.E): what the RPC server and the web page serve.
+
+:class:`OperatorService` is part of the functional core: it reads the :class:`Application` and
+performs the operator's two actions (inject a task, cancel a task) through it; it does no I/O and
+reads no clock (every method that needs the time takes ``now_s``). Every answer is plain JSON data
+(dicts, lists, strings, numbers, ``None``), ready to be serialised by a shell.
+
+Arguments come from outside (an RPC client, a web form) and are checked here: a bad one raises
+:class:`~d2caf.errors.UsageError` whose message starts with the parameter's name
+(``priority: 9 is not in 0..7``). Two subclasses say more: :class:`UnknownTaskError` (no such
+task here) and :class:`RefusedError` (the task exists but its state forbids the action, or the
+instance has no tasks at all).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+from d2caf.app import Application
+from d2caf.errors import CodecError, ConfigError, PluginError, UsageError
+from d2caf.tasks import TASK_KEY, TASK_UPDATE_KEY, Area, Task, TaskDictionary, TaskId, TaskState
+from d2caf.world import Event
+
+__all__ = ["MAX_HISTORY", "OperatorService", "RefusedError", "UnknownTaskError", "event_dict"]
+
+MAX_HISTORY = 10_000
+"""The most events one :meth:`OperatorService.history` or :meth:`events_since` call returns."""
+
+_MAX_PRIORITY = 7  # the d2caf.Task wire field
+_AREA_KEYS = frozenset({"width_m", "length_m", "orientation_deg"})
+
+
+class UnknownTaskError(UsageError):
+    """The task id is well formed but this instance knows no such task."""
+
+
+class RefusedError(UsageError):
+    """The action is refused as things stand (a terminal task, an instance without tasks)."""
+
+
+def event_dict(seq: int, event: Event) -> dict[str, Any]:
+    """One world-model event as plain data, with its sequence number."""
+    return {
+        "seq": seq,
+        "time_s": event.time_s,
+        "kind": event.kind,
+        "subject": event.subject,
+        "data": dict(event.data),
+        "source": event.source,
+        "cause": event.cause,
+    }
+
+
+def _number(name: str, value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise UsageError(f"{name}: expected a finite number, got {value!r}")
+    return float(value)
+
+
+def _integer(name: str, value: object) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise UsageError(f"{name}: expected a whole number, got {value!r}")
+    return value
+
+
+def _text(name: str, value: object) -> str:
+    if not isinstance(value, str) or not value:
+        raise UsageError(f"{name}: expected a non-empty string, got {value!r}")
+    return value
+
+
+def _task_id(value: object) -> TaskId:
+    text = _text("task_id", value)
+    try:
+        return TaskId.parse(text)
+    except UsageError:
+        raise UsageError(f"task_id: {text!r} is not a task id 'creator/sequence'") from None
+
+
+def _area(value: object) -> Area | None:
+    if value is None:
+        return None
+    if not isinstance(value, Mapping):
+        raise UsageError(
+            f"area: expected an object {{width_m, length_m[, orientation_deg]}}, got {value!r}"
+        )
+    unknown = sorted(str(key) for key in value if key not in _AREA_KEYS)
+    if unknown:
+        raise UsageError(f"area.{unknown[0]}: unknown key; known: {', '.join(sorted(_AREA_KEYS))}")
+    for key in ("width_m", "length_m"):
+        if key not in value:
+            raise UsageError(f"area.{key}: missing")
+    sides = {key: _number(f"area.{key}", value[key]) for key in value}
+    if sides["width_m"] < 0 or sides["length_m"] < 0:
+        raise UsageError(f"area: {sides['width_m']} x {sides['length_m']} m has a negative side")
+    return Area(**sides)
+
+
+class OperatorService:
+    """Status, collaborators, tasks, history and link statistics of one instance; inject, cancel."""
+
+    def __init__(self, app: Application) -> None:
+        self.app = app
+
+    # -- reading -------------------------------------------------------------------------------
+    def status(self, now_s: float) -> dict[str, Any]:
+        """The instance and its agents: each vehicle's task, phase, progress and last status."""
+        now_s = _number("now_s", now_s)
+        app = self.app
+        agents = []
+        for agent in app.agents:
+            progress = agent.adapter.progress
+            vehicle = agent.adapter.status
+            agents.append(
+                {
+                    "name": agent.name,
+                    "vehicle_id": agent.vehicle_id,
+                    "task_id": None if progress.task_id is None else str(progress.task_id),
+                    "phase": progress.phase.value,
+                    "progress_pct": progress.progress_pct,
+                    "status": None
+                    if vehicle is None
+                    else {
+                        "east_m": vehicle.east_m,
+                        "north_m": vehicle.north_m,
+                        "depth_m": vehicle.depth_m,
+                        "heading_deg": vehicle.heading_deg,
+                        "speed_mps": vehicle.speed_mps,
+                        "energy_pct": vehicle.energy_pct,
+                    },
+                }
+            )
+        return {
+            "id": app.id,
+            "name": app.config.name,
+            "topside": app.config.topside,
+            "time_s": now_s,
+            "squad_size": app.coalition.squad_size,
+            "agents": agents,
+        }
+
+    def collaborators(self, now_s: float) -> list[dict[str, Any]]:
+        """Every collaborator ever heard, by id, with ``liveness`` and ``age_s`` (since heard)."""
+        now_s = _number("now_s", now_s)
+        manager = self.app.collaborators
+        out = []
+        for collaborator in manager.collaborators():
+            entry = collaborator.as_dict()
+            entry["liveness"] = str(manager.liveness(collaborator.id, now_s))
+            entry["age_s"] = max(0.0, now_s - collaborator.last_heard_s)
+            out.append(entry)
+        return out
+
+    def tasks(self, state: str | None = None) -> list[dict[str, Any]]:
+        """Every task this instance knows (``state``: only those in that state), by id."""
+        wanted: TaskState | None = None
+        if state is not None:
+            words = ", ".join(s.value for s in TaskState)
+            if not isinstance(state, str):
+                raise UsageError(f"state: expected one of {words}, got {state!r}")
+            try:
+                wanted = TaskState(state)
+            except ValueError:
+                raise UsageError(f"state: {state!r} is not one of {words}") from None
+        if self.app.tasks is None:
+            return []
+        return [
+            task.as_dict()
+            for task in sorted(self.app.tasks.tasks, key=lambda t: t.id)
+            if wanted is None or task.state is wanted
+        ]
+
+    def task(self, task_id: str) -> dict[str, Any]:
+        """One task, by its id ``"creator/sequence"``."""
+        return self._known(_task_id(task_id)).as_dict()
+
+    def history(
+        self, since_s: float = 0, subject: str | None = None, limit: int = 1000
+    ) -> list[dict[str, Any]]:
+        """The world-model events with ``time_s >= since_s`` (of ``subject`` only, if given), in
+        recording order; at most ``limit`` (1..10000) of them, the first ones."""
+        since = _number("since_s", since_s)
+        if subject is not None:
+            _text("subject", subject)
+        count = _integer("limit", limit)
+        if not 1 <= count <= MAX_HISTORY:
+            raise UsageError(f"limit: {count} is not in 1..{MAX_HISTORY}")
+        found = self.app.world.store.events(subject=subject, since_s=since, limit=count)
+        return [event_dict(seq, event) for seq, event in found]
+
+    def link_stats(self, now_s: float) -> dict[str, Any]:
+        """Per stream: totals, per-minute traffic, and mean bytes sent per minute (last 10 min)."""
+        now_s = _number("now_s", now_s)
+        out: dict[str, Any] = {}
+        for name, stats in self.app.comms.stats().items():
+            entry = stats.as_dict()
+            entry["bytes_sent_per_minute"] = stats.bytes_sent_per_minute(now_s)
+            out[name] = entry
+        return out
+
+    def events_since(self, seq: int, *, limit: int = 1000) -> tuple[int, list[dict[str, Any]]]:
+        """World-model events after sequence number ``seq`` (0: from the start), at most
+        ``limit``; with the number to ask from next time (the store's last one when nothing
+        is left, so a client that missed expired events catches up)."""
+        after = _integer("seq", seq)
+        count = _integer("limit", limit)
+        if not 1 <= count <= MAX_HISTORY:
+            raise UsageError(f"limit: {count} is not in 1..{MAX_HISTORY}")
+        found = self.app.world.since(max(0, after), limit=count)
+        if not found:
+            return self.app.world.last_seq(), []
+        return found[-1][0], [event_dict(s, event) for s, event in found]
+
+    # -- acting ----------------------------------------------------------------------------------
+    def inject(
+        self,
+        task_type: str,
+        east_m: float,
+        north_m: float,
+        *,
+        now_s: float,
+        priority: int = 3,
+        area: Mapping[str, Any] | None = None,
+        parameter: int | None = None,
+    ) -> dict[str, Any]:
+        """Create a task here (recorded, then sent to the squad); the new task."""
+        now_s = _number("now_s", now_s)
+        kind = _text("task_type", task_type)
+        east = _number("east_m", east_m)
+        north = _number("north_m", north_m)
+        rank = _integer("priority", priority)
+        shape = _area(area)
+        value = None if parameter is None else _integer("parameter", parameter)
+        tasks = self.app.tasks
+        if tasks is None:
+            raise RefusedError("task_type: this instance has no task dictionary (no tasks here)")
+        dictionary = tasks.dictionary
+        if kind not in dictionary.names:
+            raise UsageError(f"task_type: {kind!r} is not one of {', '.join(dictionary.names)}")
+        if not 0 <= rank <= _MAX_PRIORITY:
+            raise UsageError(f"priority: {rank} is not in 0..{_MAX_PRIORITY}")
+        problem = dictionary.check_definition(kind, shape, value)
+        if problem:
+            raise UsageError(f"{'area' if 'area' in problem else 'parameter'}: {problem}")
+        self._check_encodable(
+            Task(TaskId(0, 0), kind, east, north, shape, rank, now_s, value), dictionary
+        )
+        self._check_carried(TASK_KEY)
+        try:
+            task = self.app.inject_task(
+                kind,
+                east,
+                north,
+                now_s=now_s,
+                priority=rank,
+                area=shape,
+                parameter=value,
+            )
+        except ConfigError as exc:
+            raise RefusedError(str(exc)) from exc
+        return task.as_dict()
+
+    def cancel(self, task_id: str, *, now_s: float) -> dict[str, Any]:
+        """Cancel a task that is not done or cancelled (recorded, then announced)."""
+        now_s = _number("now_s", now_s)
+        known = self._known(_task_id(task_id))
+        if known.state.terminal:
+            raise RefusedError(f"task_id: task {known.id} is {known.state}: it cannot be cancelled")
+        self._check_carried(TASK_UPDATE_KEY)
+        try:
+            task = self.app.cancel_task(known.id, now_s=now_s)
+        except (UsageError, ConfigError) as exc:
+            raise RefusedError(f"task_id: {exc}") from exc
+        return task.as_dict()
+
+    def _check_encodable(self, task: Task, dictionary: TaskDictionary) -> None:
+        # refused before anything is created: a task that cannot go on the air must not exist
+        try:
+            codec = self.app.registry.find_codec(TASK_KEY)
+        except PluginError:
+            return  # no d2caf.Task codec here: nothing will be sent
+        try:
+            codec.bit_size(dictionary.to_message(task))
+        except CodecError as exc:
+            raise UsageError(str(exc)) from None
+
+    def _check_carried(self, key: str) -> None:
+        # the application records before it sends: a change no link carries must not be made
+        if not any(stream.carries(key) for stream in self.app.comms.streams().values()):
+            raise RefusedError(
+                f"no stream of this instance carries {key}: the squad would not hear"
+            )
+
+    def _known(self, task_id: TaskId) -> Task:
+        tasks = self.app.tasks
+        task = None if tasks is None else tasks.get(task_id)
+        if task is None:
+            raise UnknownTaskError(f"task_id: no task {task_id} here")
+        return task

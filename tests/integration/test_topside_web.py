@@ -1,0 +1,221 @@
+"""The topside web page in a real browser: Debian's chromium, headless, driven by Playwright.
+
+A simulated squad (the default scenario) runs paced at 100x real time in the test's asyncio loop
+with the TopsideServer of its gateway; the browser loads the page, sees every vehicle, injects an
+``identify`` task by clicking on the map, and the task reaches the gateway's operator view and
+the world model of every instance of the squad; the page's button cancels it.
+
+Needs ``/usr/bin/chromium`` (``apt-get install -y chromium``; ``D2CAF_CHROMIUM`` names another
+binary) and the ``playwright`` package (the dev extras); Playwright's own browser download is
+not used.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import re
+import shutil
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+from playwright.async_api import BrowserContext, Page, async_playwright, expect
+
+from d2caf.operator import OperatorService
+from d2caf.tasks import TaskId, TaskManager, TaskState
+from d2caf.topside import TopsideServer
+from d2caf_sitl.scenario import load_default_scenario
+from d2caf_sitl.squad import SquadSimulation
+from d2caf_sitl.topside import PacedSquad, serve_simulation_async, topside_app
+
+CHROMIUM = Path(os.environ.get("D2CAF_CHROMIUM", "/usr/bin/chromium"))
+# what this machine's closed network needs: no background connections, no first-run work
+CHROMIUM_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+PACE = 100.0
+PROPAGATION_S = 1800.0
+"""Simulated time the squad gets to hear of a change (the acoustic TDMA cycle is 25 s)."""
+EXPECT_MS = 15_000
+
+
+def chromium() -> str:
+    if not CHROMIUM.is_file():
+        pytest.fail(
+            f"{CHROMIUM} is missing: the browser test needs Debian's chromium "
+            "(`apt-get install -y chromium`, or D2CAF_CHROMIUM=/path/to/chromium)"
+        )
+    return str(CHROMIUM)
+
+
+def _state(tasks: TaskManager | None, task_id: TaskId) -> TaskState | None:
+    task = None if tasks is None else tasks.get(task_id)
+    return None if task is None else task.state
+
+
+async def sim_until(paced: PacedSquad, done: Callable[[], bool], *, within_s: float) -> bool:
+    """Wait (the squad running on) until ``done()`` or ``within_s`` more simulated seconds."""
+    limit_s = paced.now_s + within_s
+    while not done() and paced.now_s < limit_s and not paced.finished:
+        await asyncio.sleep(0.05)
+    return done()
+
+
+async def click_on_map(page: Page, east_m: float, north_m: float) -> None:
+    """Click the map where the point (east, north) is drawn."""
+    where: dict[str, float] = await page.evaluate(
+        """([east, north]) => {
+            const svg = document.getElementById("map");
+            const point = svg.createSVGPoint();
+            point.x = east; point.y = -north;
+            const screen = point.matrixTransform(svg.getScreenCTM());
+            return {x: screen.x, y: screen.y};
+        }""",
+        [east_m, north_m],
+    )
+    await page.mouse.click(where["x"], where["y"])
+
+
+async def browse(
+    context: BrowserContext,
+    server: TopsideServer,
+    paced: PacedSquad,
+    squad: SquadSimulation,
+    tmp_path: Path,
+) -> None:
+    service = OperatorService(topside_app(squad))
+    page = await context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda error: errors.append(str(error)))
+    await page.goto(server.url)
+
+    # every vehicle of the squad is on the map, the gateway as a station, the area drawn
+    vehicles = page.locator("#map [data-vehicle]")
+    await expect(vehicles).to_have_count(len(squad.nodes), timeout=EXPECT_MS)
+    assert len(squad.nodes) == 4
+    names = {await vehicles.nth(i).get_attribute("data-vehicle") for i in range(4)}
+    assert names == set(squad.nodes) == {"survey-1", "reacq-mavlink", "reacq-can", "reacq-ccl"}
+    await expect(page.locator('#map [data-station="gateway-1"]')).to_have_count(1)
+    await expect(page.locator("#map #area")).to_have_count(1)
+    await expect(page.locator("#connection")).to_have_attribute("data-state", "live")
+    # the gateway's survey task is listed and drawn, coloured by its state
+    survey = next(iter(squad.tasks))
+    await expect(page.locator(f'#tasks tr[data-task-id="{survey}"]')).to_have_count(
+        1, timeout=EXPECT_MS
+    )
+    drawn = page.locator(f'#map [data-task-id="{survey}"]')
+    await expect(drawn).to_have_attribute("data-state", re.compile("^(open|claimed|active)$"))
+
+    # inject by clicking on the map: the form opens at the clicked point
+    await click_on_map(page, 1200.0, 700.0)
+    form = page.locator("#inject-form")
+    await expect(form).to_be_visible()
+    east = float(await page.locator("#inject-east").input_value())
+    north = float(await page.locator("#inject-north").input_value())
+    assert abs(east - 1200.0) < 10 and abs(north - 700.0) < 10, (east, north)
+    await page.select_option("#inject-type", "identify")
+    await page.select_option("#inject-priority", "5")
+    await page.click("#inject-submit")
+    await expect(page.locator("#inject-message")).to_contain_text("injected", timeout=EXPECT_MS)
+    task_id = await form.get_attribute("data-injected")
+    assert task_id is not None and task_id.startswith("5/")
+
+    # the gateway has it (the operator view), then every instance of the squad
+    listed = {task["id"]: task for task in service.tasks()}
+    assert listed[task_id]["task_type"] == "identify"
+    assert listed[task_id]["priority"] == 5
+    assert abs(listed[task_id]["east_m"] - east) < 1 and abs(listed[task_id]["north_m"] - north) < 1
+    ident = TaskId.parse(task_id)
+
+    def known_everywhere() -> bool:
+        return all(
+            app.tasks is not None and app.tasks.get(ident) is not None
+            for app in squad.apps.values()
+        )
+
+    assert await sim_until(paced, known_everywhere, within_s=PROPAGATION_S), {
+        name: app.tasks is not None and app.tasks.get(ident) is not None
+        for name, app in squad.apps.items()
+    }
+    assert len(squad.apps) == 4  # three vehicles onboard and the gateway (for the fourth)
+    for app in squad.apps.values():
+        known = None if app.tasks is None else app.tasks.get(ident)
+        assert known is not None and known.task_type == "identify"
+    row = page.locator(f'#tasks tr[data-task-id="{task_id}"]')
+    await expect(row).to_have_count(1, timeout=EXPECT_MS)
+    await expect(page.locator(f'#map [data-task-id="{task_id}"]')).to_have_count(1)
+
+    # cancel through the page's button
+    await row.locator("button[data-cancel]").click()
+    await expect(row).to_have_attribute("data-state", "cancelled", timeout=EXPECT_MS)
+    await expect(row.locator("button[data-cancel]")).to_be_disabled()
+    assert service.task(task_id)["state"] == "cancelled"
+
+    def cancelled_everywhere() -> bool:
+        return all(_state(app.tasks, ident) is TaskState.CANCELLED for app in squad.apps.values())
+
+    assert await sim_until(paced, cancelled_everywhere, within_s=PROPAGATION_S), {
+        name: _state(app.tasks, ident) for name, app in squad.apps.items()
+    }
+
+    # the tables: every collaborator the gateway heard, with its liveness; the link's figures
+    heard = {str(c["id"]): c["liveness"] for c in service.collaborators(paced.now_s)}
+    assert heard, "the gateway heard no one"
+    rows = page.locator("#collaborators tr[data-collaborator]")
+    await expect(rows).to_have_count(len(heard), timeout=EXPECT_MS)
+    await expect(page.locator('#links tr[data-stream="acoustic"]')).to_have_count(1)
+    await page.wait_for_timeout(600)  # one more push: the tracks have grown
+    shot = tmp_path / "topside.png"
+    await page.screenshot(path=str(shot), full_page=True)
+    assert shot.stat().st_size > 10_000
+    shutil.copyfile(shot, "/tmp/topside.png")
+    assert errors == [], errors
+
+
+async def scenario(tmp_path: Path) -> None:
+    squad = SquadSimulation(load_default_scenario(), seed=1)
+    stop = asyncio.Event()
+    ready: dict[str, Any] = {}
+    started = asyncio.Event()
+
+    def on_ready(server: TopsideServer, paced: PacedSquad) -> None:
+        ready.update(server=server, paced=paced)
+        started.set()
+
+    running = asyncio.create_task(
+        serve_simulation_async(squad, pace=PACE, port=0, stop=stop, on_ready=on_ready)
+    )
+    try:
+        await asyncio.wait_for(started.wait(), timeout=30)
+        server, paced = ready["server"], ready["paced"]
+        assert server.host == "127.0.0.1"
+        async with async_playwright() as playwright:
+            context = await playwright.chromium.launch_persistent_context(
+                str(tmp_path / "profile"),  # a new, empty profile
+                executable_path=chromium(),
+                headless=True,
+                args=CHROMIUM_FLAGS,
+                viewport={"width": 1400, "height": 900},
+            )
+            try:
+                await browse(context, server, paced, squad, tmp_path)
+            finally:
+                await context.close()
+    finally:
+        stop.set()
+        run = await asyncio.wait_for(running, timeout=30)
+    assert run.sim_time_s > 0
+
+
+def test_the_page_shows_the_squad_injects_by_clicking_and_cancels(tmp_path: Path) -> None:
+    chromium()  # a missing browser is a failure that says how to install it
+    asyncio.run(scenario(tmp_path))
