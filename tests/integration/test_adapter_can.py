@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -76,24 +75,13 @@ print("RESULT " + json.dumps(result))
 """
 
 
-def _netns_ok() -> bool:
-    if shutil.which("unshare") is None or shutil.which("ip") is None:
-        return False
-    try:
-        done = subprocess.run(
-            ["unshare", "-rn", "ip", "link", "set", "lo", "up"], capture_output=True, timeout=10
-        )
-    except (OSError, subprocess.TimeoutExpired):
-        return False
-    return done.returncode == 0
-
-
-def test_reacquire_to_done_across_processes_over_udp_multicast(tmp_path: Path) -> None:
-    assert _netns_ok(), "cannot create a loopback-only network namespace (unshare -rn)"
+def test_reacquire_to_done_across_processes_over_udp_multicast(
+    tmp_path: Path, netns_prefix: list[str]
+) -> None:
     script = tmp_path / "controller.py"
     script.write_text(_CONTROLLER)
     done = subprocess.run(
-        ["unshare", "-rn", sys.executable, str(script)],
+        [*netns_prefix, sys.executable, str(script)],
         capture_output=True,
         text=True,
         timeout=120,

@@ -12,7 +12,6 @@ import itertools
 import json
 import math
 import os
-import shutil
 import subprocess
 import sys
 import threading
@@ -375,26 +374,13 @@ print("RESULT " + json.dumps(result))
 """
 
 
-def _netns_ok() -> bool:
-    if shutil.which("unshare") is None or shutil.which("ip") is None:
-        return False
-    try:
-        done = subprocess.run(
-            ["unshare", "-rn", "ip", "link", "set", "lo", "up"], capture_output=True, timeout=10
-        )
-    except (OSError, subprocess.TimeoutExpired):
-        return False
-    return done.returncode == 0
-
-
-def test_cross_process_udp_multicast_in_netns(tmp_path: Path) -> None:
+def test_cross_process_udp_multicast_in_netns(tmp_path: Path, netns_prefix: list[str]) -> None:
     # msgpack comes with python-can[multicast]; CI runs as root, where unshare -rn works
-    assert _netns_ok(), "cannot create a loopback-only network namespace (unshare -rn)"
     script = tmp_path / "controller.py"
     script.write_text(_CONTROLLER)
     env = dict(os.environ)
     done = subprocess.run(
-        ["unshare", "-rn", sys.executable, str(script)],
+        [*netns_prefix, sys.executable, str(script)],
         capture_output=True,
         text=True,
         timeout=90,
