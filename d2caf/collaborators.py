@@ -16,9 +16,9 @@ The manager is sans-I/O: :meth:`CollaboratorManager.heard` and :meth:`Collaborat
 take the time and return :class:`CollaboratorChange` records (subject ``"collaborator:<id>"``,
 cause, new state as plain data) for the world model to store; nothing here reads a clock.
 
-:meth:`CollaboratorManager.predict` is the "simpler model" with which an instance estimates what
-a *foreign* squad member would need for a task (paper III.D: the own vehicle is asked through
-its adapter; others are estimated). See :class:`PerformanceModel`.
+What a *foreign* squad member would need for a task (paper III.D: the own vehicle is asked
+through its adapter; others are estimated) is costed by the allocation from these records with
+the same plan geometry as the adapters (:func:`d2caf.allocation.base.teammate_predictions`).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ import enum
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any, Literal, Protocol, TypeGuard
+from typing import Any, Literal, TypeGuard
 
 from d2caf.errors import ConfigError, UsageError
 
@@ -37,9 +37,6 @@ __all__ = [
     "CollaboratorChange",
     "CollaboratorManager",
     "Liveness",
-    "PerformanceModel",
-    "Prediction",
-    "TaskLike",
 ]
 
 ChangeCause = Literal["discovered", "revived", "capabilities", "status", "heard", "stale", "lost"]
@@ -195,134 +192,6 @@ class CollaboratorChange:
 # --------------------------------------------------------------------------- prediction
 
 
-class _TaskAttributes(Protocol):
-    @property
-    def task_type(self) -> str: ...
-
-    @property
-    def east_m(self) -> float: ...
-
-    @property
-    def north_m(self) -> float: ...
-
-
-TaskLike = _TaskAttributes | Mapping[str, Any]
-"""Anything with a ``task_type`` and a place ``east_m``/``north_m``: a task object or a decoded
-``Task`` message (for an area, the place is its centre)."""
-
-
-@dataclass(frozen=True)
-class Prediction:
-    """What a collaborator would need for a task: time to arrive and do it, energy, and whether it can.
-
-    ``duration_s`` and ``energy_wh`` are ``inf`` when they cannot be estimated (no position).
-    ``reason`` says why not when ``feasible`` is false; ``"ok"`` (or a caveat) otherwise.
-    """
-
-    duration_s: float
-    energy_wh: float
-    feasible: bool
-    reason: str
-    distance_m: float = math.inf
-
-
-@dataclass(frozen=True)
-class PerformanceModel:
-    """The simpler model of paper III.D, for squad members other than the own vehicle.
-
-    The own vehicle is asked through its adapter (``VehicleAdapter.predict``); for the others an
-    instance only has their broadcasts, so it estimates::
-
-        duration_s = horizontal distance to the task / speed + work_time_s[task type]
-        energy_wh  = power_w * duration_s / 3600
-        feasible   = capability bit of the type set
-                     and energy_pct / 100 * battery_wh - energy_wh >= reserve_pct / 100 * battery_wh
-
-    ``speed`` is the collaborator's reported speed, or ``transit_speed_mps`` when it reports
-    less than ``min_speed_mps`` (a vehicle on station reports ~0 but will transit). Positions are
-    taken as last reported (no dead reckoning). The task dictionary supplies
-    ``capability_bit`` (task type → bit number in ``capability_bits``) and ``work_time_s``.
-    """
-
-    work_time_s: Mapping[str, float]
-    capability_bit: Mapping[str, int]
-    transit_speed_mps: float = 1.5
-    min_speed_mps: float = 0.3
-    power_w: float = 60.0
-    battery_wh: float = 1000.0
-    reserve_pct: float = 10.0
-
-    def __post_init__(self) -> None:
-        for name in ("transit_speed_mps", "power_w", "battery_wh"):
-            value = getattr(self, name)
-            if not _is_real(value) or value <= 0:
-                raise ConfigError(f"{name}: must be a finite number > 0, got {value!r}")
-        for name in ("min_speed_mps", "reserve_pct"):
-            value = getattr(self, name)
-            if not _is_real(value) or value < 0:
-                raise ConfigError(f"{name}: must be a finite number >= 0, got {value!r}")
-        for task_type, work_s in self.work_time_s.items():
-            if not _is_real(work_s) or work_s < 0:
-                raise ConfigError(f"work_time_s.{task_type}: must be >= 0 seconds, got {work_s!r}")
-        for task_type, bit in self.capability_bit.items():
-            if not isinstance(bit, int) or isinstance(bit, bool) or not 0 <= bit < 64:
-                raise ConfigError(f"capability_bit.{task_type}: must be a bit number, got {bit!r}")
-        object.__setattr__(self, "work_time_s", dict(self.work_time_s))
-        object.__setattr__(self, "capability_bit", dict(self.capability_bit))
-
-    def predict(self, collaborator: Collaborator, task: TaskLike) -> Prediction:
-        """Estimate ``collaborator`` doing ``task`` (see the class docstring for the model)."""
-        task_type, east_m, north_m = _task_fields(task)
-        bit = self.capability_bit.get(task_type)
-        work_s = self.work_time_s.get(task_type)
-        if bit is None or work_s is None:
-            return Prediction(math.inf, math.inf, False, f"no model for task type {task_type!r}")
-        if collaborator.east_m is None or collaborator.north_m is None:
-            feasible = False
-            reason = "position unknown"
-            distance_m = duration_s = energy_wh = math.inf
-        else:
-            distance_m = math.hypot(east_m - collaborator.east_m, north_m - collaborator.north_m)
-            speed = collaborator.speed_mps
-            if speed is None or speed < self.min_speed_mps:
-                speed = self.transit_speed_mps
-            duration_s = distance_m / speed + work_s
-            energy_wh = self.power_w * duration_s / 3600.0
-            feasible, reason = True, "ok"
-        if collaborator.capability_bits is None:
-            return Prediction(duration_s, energy_wh, False, "capabilities unknown", distance_m)
-        if not collaborator.has_capability(bit):
-            reason = f"lacks the capability for {task_type} (bit {bit})"
-            return Prediction(duration_s, energy_wh, False, reason, distance_m)
-        if feasible:
-            if collaborator.energy_pct is None:
-                reason = "ok (energy unknown)"
-            else:
-                left_wh = collaborator.energy_pct / 100.0 * self.battery_wh - energy_wh
-                if left_wh < self.reserve_pct / 100.0 * self.battery_wh:
-                    feasible = False
-                    reason = (
-                        f"energy too low: needs {energy_wh:.0f} Wh of"
-                        f" {collaborator.energy_pct:g}% of {self.battery_wh:g} Wh,"
-                        f" keeping {self.reserve_pct:g}% in reserve"
-                    )
-        return Prediction(duration_s, energy_wh, feasible, reason, distance_m)
-
-
-def _task_fields(task: TaskLike) -> tuple[str, float, float]:
-    try:
-        if isinstance(task, Mapping):
-            values = (task["task_type"], task["east_m"], task["north_m"])
-        else:
-            values = (task.task_type, task.east_m, task.north_m)
-    except (KeyError, AttributeError) as exc:
-        raise UsageError(f"not a task: it has no {exc}") from None
-    task_type, east_m, north_m = values
-    if not _is_real(east_m) or not _is_real(north_m):
-        raise UsageError(f"task position must be finite metres, got ({east_m!r}, {north_m!r})")
-    return str(task_type), float(east_m), float(north_m)
-
-
 # --------------------------------------------------------------------------- the manager
 
 
@@ -335,8 +204,8 @@ class _Entry:
 class CollaboratorManager:
     """Discovers collaborators from every message heard and tracks their status and liveness.
 
-    ``stale_after_s`` and ``lost_after_s`` (> ``stale_after_s``) are the liveness timeouts;
-    ``model`` is the performance model for :meth:`predict`. Messages of ``status_keys`` are kept
+    ``stale_after_s`` and ``lost_after_s`` (> ``stale_after_s``) are the liveness timeouts.
+    Messages of ``status_keys`` are kept
     whole as a collaborator's ``last_status``; from every message that names its ``sender``,
     the fields that describe it (position, speed, energy, current task, capability bits, squad
     size) are taken.
@@ -348,7 +217,6 @@ class CollaboratorManager:
         *,
         stale_after_s: float,
         lost_after_s: float,
-        model: PerformanceModel | None = None,
         status_keys: Iterable[str] = ("d2caf.Status",),
     ) -> None:
         if not _is_id(local_id):
@@ -363,7 +231,6 @@ class CollaboratorManager:
         self.local_id = local_id
         self.stale_after_s = float(stale_after_s)
         self.lost_after_s = float(lost_after_s)
-        self.model = model
         self.status_keys = frozenset(status_keys)
         self._entries: dict[int, _Entry] = {}
 
@@ -455,24 +322,6 @@ class CollaboratorManager:
 
     def __contains__(self, collaborator_id: object) -> bool:
         return collaborator_id in self._entries
-
-    def predict(
-        self, collaborator: Collaborator | int, task: TaskLike, *, now_s: float | None = None
-    ) -> Prediction:
-        """What a foreign member would need for ``task``, by the :class:`PerformanceModel`.
-
-        With ``now_s``, a collaborator lost by then is infeasible.
-        """
-        if self.model is None:
-            raise UsageError("this CollaboratorManager has no performance model")
-        if isinstance(collaborator, int):
-            found = self.get(collaborator)
-            if found is None:
-                raise UsageError(f"collaborator {collaborator} was never heard")
-            collaborator = found
-        if now_s is not None and self._liveness(collaborator, now_s) is Liveness.LOST:
-            return Prediction(math.inf, math.inf, False, "lost")
-        return self.model.predict(collaborator, task)
 
     # -- internals --------------------------------------------------------------------------------
     def _liveness(self, collaborator: Collaborator, now_s: float) -> Liveness:

@@ -1,38 +1,22 @@
-"""The CollaboratorManager: discovery from any message, liveness, capabilities, predictions."""
+"""The CollaboratorManager: discovery from any message, liveness, capabilities."""
 
 from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass
 from typing import Any
 
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from d2caf.collaborators import (
-    Collaborator,
-    CollaboratorManager,
-    Liveness,
-    PerformanceModel,
-)
+from d2caf.collaborators import Collaborator, CollaboratorManager, Liveness
 from d2caf.errors import ConfigError, UsageError
 from d2caf_codecs.sets import d2caf_message_set
 
-MODEL = PerformanceModel(
-    work_time_s={"survey": 3600.0, "reacquire": 600.0},
-    capability_bit={"survey": 0, "reacquire": 1},
-    transit_speed_mps=1.0,
-    min_speed_mps=0.3,
-    power_w=100.0,
-    battery_wh=1000.0,
-    reserve_pct=10.0,
-)
-
 
 def manager(**changes: Any) -> CollaboratorManager:
-    values: dict[str, Any] = {"stale_after_s": 60.0, "lost_after_s": 300.0, "model": MODEL}
+    values: dict[str, Any] = {"stale_after_s": 60.0, "lost_after_s": 300.0}
     values.update(changes)
     return CollaboratorManager(1, **values)
 
@@ -271,108 +255,3 @@ def test_a_reopened_manager_is_where_it_was() -> None:
     assert [c.cause for c in again.step(400.0)] == ["lost", "lost"]
     with pytest.raises(UsageError, match="not a collaborator"):
         Collaborator.from_dict({"id": 2})
-
-
-# --------------------------------------------------------------------------- prediction
-
-
-def located(**changes: Any) -> Collaborator:
-    m = manager()
-    m.heard(2, "d2caf.Status", status(2, **changes), 0.0)
-    found = m.get(2)
-    assert found is not None
-    return found
-
-
-def test_a_capable_member_is_predicted_by_distance_over_speed_plus_work_time() -> None:
-    m = manager()
-    prediction = m.predict(located(), TASK)  # 2 km away at 2 m/s, then 600 s of work
-    assert (prediction.feasible, prediction.reason) == (True, "ok")
-    assert (prediction.distance_m, prediction.duration_s) == (2000.0, 1600.0)
-    assert prediction.energy_wh == pytest.approx(100.0 * 1600 / 3600)
-
-
-def test_a_member_on_station_is_predicted_at_the_transit_speed() -> None:
-    prediction = manager().predict(located(speed_mps=0.0), TASK)
-    assert prediction.duration_s == 2000.0 + 600.0
-
-
-@dataclass(frozen=True)
-class SurveyTask:
-    task_type: str
-    east_m: float
-    north_m: float
-
-
-def test_a_task_object_works_like_a_task_message() -> None:
-    m = manager()
-    prediction = m.predict(located(capability_bits=0b11), SurveyTask("survey", 0.0, 200.0))
-    assert prediction.feasible and prediction.duration_s == 100.0 + 3600.0
-
-
-@pytest.mark.parametrize(
-    ("changes", "reason"),
-    [
-        ({"capability_bits": 0b01}, "lacks the capability for reacquire (bit 1)"),
-        ({"energy_pct": 14}, "energy too low"),
-    ],
-)
-def test_a_missing_capability_or_too_little_energy_is_infeasible(
-    changes: dict[str, Any], reason: str
-) -> None:
-    prediction = manager().predict(located(**changes), TASK)
-    assert not prediction.feasible and prediction.reason.startswith(reason)
-    assert prediction.duration_s == 1600.0  # still estimated, for the allocator's record
-
-
-def test_energy_is_enough_down_to_the_reserve() -> None:
-    # 1600 s at 100 W is 44.4 Wh; with 1000 Wh and a 10 % reserve, 14.5 % is enough, 14.4 % not
-    assert manager().predict(located(energy_pct=14.5), TASK).feasible
-    assert not manager().predict(located(energy_pct=14.4), TASK).feasible
-
-
-def test_what_is_not_known_is_infeasible_or_said() -> None:
-    m = manager()
-    m.heard(5, "d2caf.Sync", sync(5, 0b10, 2), 0.0)  # capabilities, no position
-    no_position = m.predict(5, TASK)
-    assert (no_position.feasible, no_position.reason) == (False, "position unknown")
-    assert math.isinf(no_position.duration_s)
-    m.heard(6, "d2caf.Task", TASK, 0.0)  # nothing at all
-    assert m.predict(6, TASK).reason == "capabilities unknown"
-    unknown_type = m.predict(located(), TASK | {"task_type": "neutralize"})
-    assert (unknown_type.feasible, unknown_type.reason) == (
-        False,
-        "no model for task type 'neutralize'",
-    )
-    no_energy = located(energy_pct=50)
-    no_energy = Collaborator.from_dict(no_energy.as_dict() | {"energy_pct": None})
-    assert m.predict(no_energy, TASK).reason == "ok (energy unknown)"
-
-
-def test_a_lost_member_is_infeasible_and_misuse_is_refused() -> None:
-    m = manager()
-    m.heard(2, "d2caf.Status", status(2), 0.0)
-    assert m.predict(2, TASK, now_s=10.0).feasible
-    assert m.predict(2, TASK, now_s=300.0).reason == "lost"
-    with pytest.raises(UsageError, match="never heard"):
-        m.predict(9, TASK)
-    with pytest.raises(UsageError, match="no performance model"):
-        manager(model=None).predict(2, TASK)
-    with pytest.raises(UsageError, match="not a task"):
-        m.predict(2, {"task_type": "survey"})
-
-
-@pytest.mark.parametrize(
-    ("changes", "name"),
-    [
-        ({"transit_speed_mps": 0.0}, "transit_speed_mps"),
-        ({"reserve_pct": -1.0}, "reserve_pct"),
-        ({"work_time_s": {"survey": -5.0}}, "work_time_s.survey"),
-        ({"capability_bit": {"survey": 64}}, "capability_bit.survey"),
-    ],
-)
-def test_a_bad_performance_model_names_the_setting(changes: dict[str, Any], name: str) -> None:
-    values: dict[str, Any] = {"work_time_s": {}, "capability_bit": {}}
-    values.update(changes)
-    with pytest.raises(ConfigError, match=f"^{name}: "):
-        PerformanceModel(**values)
