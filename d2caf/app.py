@@ -23,7 +23,7 @@ from d2caf.allocation.base import Allocator
 from d2caf.allocation.binding import AgentAllocation
 from d2caf.coalition import Coalition
 from d2caf.codec import CodecRegistry, load_codec_set
-from d2caf.collaborators import CollaboratorChange, CollaboratorManager
+from d2caf.collaborators import CollaboratorChange, CollaboratorManager, Liveness
 from d2caf.comms import CommunicationsManager, DataStream, StepReport
 from d2caf.config import AgentConfig, InstanceConfig, StreamConfig
 from d2caf.errors import ConfigError, D2cafError, PluginError
@@ -216,6 +216,9 @@ class Application:
         if self.tasks is not None:
             self.tasks.restore(state for state in self.world.tasks().values())
         self.collaborators.restore(self.world.collaborators().values())
+        # what was queued here died with the process: the first step says again the tasks
+        # created here and the outcomes of our vehicles (a new instance has none)
+        self._catch_up(-math.inf, -math.inf, orphans=False)
 
     # -- the step ------------------------------------------------------------------------------------
     def step(self, now_s: float) -> AppReport:
@@ -272,6 +275,31 @@ class Application:
             return
         self._reannounce[(key, task_id)] = (now_s + self.config.status_period_s, 1)
 
+    def _catch_up(self, since_s: float, now_s: float, *, orphans: bool = True) -> None:
+        """Announce again, from now, the tasks created here and the outcomes of this instance's
+        vehicles that changed since ``since_s``: a peer heard again after a silence (killed and
+        restarted, or cut off by a partition) missed whatever was said meanwhile, and nothing
+        else would ever tell it (the usual repeats are over by then). With ``orphans``, also
+        those whose creator or holder is not heard any more: no one else would say them."""
+        if self.tasks is None:
+            return
+        own = {self.id, *(agent.vehicle_id for agent in self.agents)}
+
+        def ours(instance: int | None) -> bool:
+            if instance is None or instance in own:
+                return instance is not None
+            if not orphans or self.collaborators.get(instance) is None:
+                return False
+            return self.collaborators.liveness(instance, now_s) is not Liveness.ALIVE
+
+        for task in self.tasks.tasks:
+            if task.updated_s < since_s:
+                continue
+            if ours(task.id.creator):
+                self._reannounce[("d2caf.Task", task.id)] = (now_s, 1)
+            if task.state.value in _OUTCOMES and ours(task.vehicle):
+                self._reannounce[("d2caf.TaskUpdate", task.id)] = (now_s, 1)
+
     def _reannouncements(self, now_s: float) -> list[tuple[str, dict[str, Any]]]:
         if self.tasks is None or not self._reannounce:
             return []
@@ -320,7 +348,11 @@ class Application:
     def _merge(
         self, source: int, key: str, message: Mapping[str, Any], now_s: float
     ) -> list[Event]:
-        events = self._collaborator_events(self.collaborators.heard(source, key, message, now_s))
+        before = self.collaborators.get(source)
+        changes = self.collaborators.heard(source, key, message, now_s)
+        if before is not None and any(c.cause == "revived" for c in changes[:1]):
+            self._catch_up(before.last_heard_s, now_s)
+        events = self._collaborator_events(changes)
         self.coalition.on_heard(source, now_s)
         if key == "d2caf.Sync":
             self.coalition.on_sync(message, now_s)

@@ -206,6 +206,23 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_squad(args: argparse.Namespace) -> int:
+    from d2caf.plugins import registry
+
+    run_squad = registry.load("simulators", "squad")
+    return int(
+        run_squad(
+            args.scenario,
+            time_scale=args.time_scale,
+            duration_s=args.duration,
+            report_path=args.report,
+            workdir=args.workdir,
+            restart=args.restart,
+            netns=args.netns,
+        )
+    )
+
+
 def cmd_topside(args: argparse.Namespace) -> int:
     from d2caf.topside import run_topside
 
@@ -230,6 +247,24 @@ def cmd_sim(args: argparse.Namespace) -> int:
         port=args.port,
     )
     return 0 if report.get("mission_complete_s") is not None or args.duration else EXIT_ERROR
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from d2caf.plugins import registry
+
+    sweep = registry.load("sweeps", args.sweeper)
+    return int(
+        sweep(
+            args.sweep,
+            scheduler=args.scheduler,
+            workers=args.workers,
+            out_dir=args.out,
+            resume=args.resume,
+            rerun_id=args.rerun,
+            max_runs=args.max_runs,
+            quiet=args.quiet,
+        )
+    )
 
 
 def cmd_rpc(args: argparse.Namespace) -> int:
@@ -333,6 +368,44 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--port", type=int, default=8080, help="web page port (with --topside)")
     sim.add_argument("--simulator", default="sitl", help=argparse.SUPPRESS)
     sim.set_defaults(handler=cmd_sim)
+
+    sweep = commands.add_parser(
+        "sweep", help="run a seeded scenario sweep on Dask: results table and plots"
+    )
+    sweep.add_argument("sweep", help="the sweep file (YAML)")
+    sweep.add_argument(
+        "--scheduler", metavar="tcp://HOST:PORT", help="an existing Dask scheduler to run on"
+    )
+    sweep.add_argument(
+        "--workers", type=int, metavar="N", help="local cluster processes (default: one per core)"
+    )
+    sweep.add_argument("--out", metavar="DIR", help="results directory (default: sweep-NAME)")
+    sweep.add_argument("--resume", action="store_true", help="skip the runs recorded in --out")
+    sweep.add_argument("--rerun", metavar="RUN_ID", help="re-run one recorded run alone, here")
+    sweep.add_argument(
+        "--max-runs", type=int, metavar="N", help="stop after N runs are recorded (--resume)"
+    )
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar and no table")
+    sweep.add_argument("--sweeper", default="sitl", help=argparse.SUPPRESS)
+    sweep.set_defaults(handler=cmd_sweep)
+
+    squad = commands.add_parser(
+        "squad", help="run a scenario as OS processes (broker, instances, stubs, world)"
+    )
+    squad.add_argument(
+        "scenario", nargs="?", help="a scenario YAML file (default: the shipped one)"
+    )
+    squad.add_argument(
+        "--time-scale", type=float, default=1.0, help="mission seconds per wall second"
+    )
+    squad.add_argument("--duration", type=float, help="mission seconds")
+    squad.add_argument("--report", metavar="FILE.json", help="write the report here")
+    squad.add_argument("--workdir", help="configs, SQLite stores, logs (default: a temp dir)")
+    squad.add_argument("--restart", action="store_true", help="restart children that die")
+    squad.add_argument(
+        "--netns", action="store_true", help="run inside a loopback-only network namespace"
+    )
+    squad.set_defaults(handler=cmd_squad)
 
     topside = commands.add_parser(
         "topside", help="run a topside instance (no agent) and serve its web page"

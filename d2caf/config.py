@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 import os
+import reprlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -279,11 +280,7 @@ class _Checker:
         if key not in doc:
             return default
         value = doc[key]
-        if (
-            not isinstance(value, int | float)
-            or isinstance(value, bool)
-            or not math.isfinite(value)
-        ):
+        if not isinstance(value, int | float) or isinstance(value, bool) or not _finite(value):
             self.fail(where, f"expected a number, got {_show(value)}")
             return default
         if positive and value <= 0:
@@ -330,8 +327,22 @@ class _Checker:
         return PluginRef(kind, {k: v for k, v in doc.items() if k != "kind"})
 
 
+def _finite(value: float) -> bool:
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an integer too large for a float (YAML integers have no bound)
+        return False
+
+
+# Bounded: YAML aliases make a few lines a structure of billions of items (its repr never ends).
+_REPR = reprlib.Repr()
+_REPR.maxlevel = 3
+_REPR.maxlist = _REPR.maxtuple = _REPR.maxdict = _REPR.maxset = 16
+_REPR.maxstring = _REPR.maxother = _REPR.maxlong = 80
+
+
 def _show(value: Any) -> str:
-    text = repr(value)
+    text = _REPR.repr(value)
     return text if len(text) <= 40 else text[:37] + "..."
 
 

@@ -54,9 +54,14 @@ def event_dict(seq: int, event: Event) -> dict[str, Any]:
 
 
 def _number(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise UsageError(f"{name}: expected a finite number, got {value!r}")
-    return float(value)
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        try:
+            number = float(value)
+        except OverflowError:  # an integer too large for a float (JSON integers have no bound)
+            number = math.inf
+        if math.isfinite(number):
+            return number
+    raise UsageError(f"{name}: expected a finite number, got {value!r:.60}")
 
 
 def _integer(name: str, value: object) -> int:

@@ -122,9 +122,16 @@ GROUPS: dict[str, PluginGroup] = {
         PluginGroup(
             "simulators",
             _check_callable,
-            {"sitl": "d2caf_sitl.cli:run_sim"},
+            {"sitl": "d2caf_sitl.cli:run_sim", "squad": "d2caf_sitl.launcher:run_squad"},
             "what `d2caf sim` runs: a callable (scenario_path, *, seed, allocator, report_path,"
             " plot_path, duration_s, quiet, pace, topside, port) -> report",
+        ),
+        PluginGroup(
+            "sweeps",
+            _check_callable,
+            {"sitl": "d2caf_sitl.sweep:run_sweep"},
+            "what `d2caf sweep` runs: a callable (sweep_path, *, scheduler, workers, out_dir,"
+            " resume, rerun_id, max_runs, quiet) -> exit status",
         ),
         PluginGroup(
             "tasks",

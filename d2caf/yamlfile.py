@@ -16,6 +16,10 @@ def parse_yaml(text: str, source: str, error: type[D2cafError]) -> Any:
     """The document in ``text``; a syntax error raises ``error`` naming ``source`` and the line."""
     try:
         return yaml.safe_load(text)
+    except RecursionError:  # PyYAML composes nested collections recursively
+        raise error(f"{source}: not valid YAML: nested too deeply") from None
+    except ValueError as exc:  # an integer of more than 4300 digits (int's conversion limit)
+        raise error(f"{source}: not valid YAML: {exc}") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" line {mark.line + 1}" if mark is not None else ""
@@ -28,4 +32,6 @@ def read_yaml(path: str | Path, error: type[D2cafError]) -> Any:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as exc:
         raise error(f"{path}: cannot read: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise error(f"{path}: not UTF-8 text: {exc.reason} at byte {exc.start}") from None
     return parse_yaml(text, str(path), error)

@@ -1,8 +1,10 @@
 """Shared test configuration: hypothesis profiles and the shipped message sets.
 
-Profiles: ``dev`` (default, 100 examples) and ``ci`` (2,000 examples, no deadline; the Makefile
-runs the suite with ``HYPOTHESIS_PROFILE=ci``). Pick one with the ``HYPOTHESIS_PROFILE``
-environment variable.
+Profiles: ``dev`` (default, 100 examples), ``ci`` (2,000 examples, no deadline; the Makefile
+runs the suite with ``HYPOTHESIS_PROFILE=ci``) and ``fuzz`` (long runs of tests/fuzz, ``make
+fuzz``: ``HYPOTHESIS_FUZZ_EXAMPLES`` examples per target, 20,000 by default, failures kept in
+.hypothesis). Pick one with the ``HYPOTHESIS_PROFILE`` environment variable. The fuzz targets cap
+their examples under ``dev`` and ``ci`` so that the normal suite runs them briefly.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import os
 
 import pytest
 from hypothesis import HealthCheck, settings
+from hypothesis.database import DirectoryBasedExampleDatabase
 
 from d2caf_codecs.compact import MessageSet
 from d2caf_codecs.conformance import registered_message_sets
@@ -24,6 +27,19 @@ settings.register_profile(
     suppress_health_check=[HealthCheck.too_slow],
 )
 settings.register_profile("dev", max_examples=100)
+settings.register_profile(
+    "fuzz",
+    max_examples=int(os.environ.get("HYPOTHESIS_FUZZ_EXAMPLES", "20000")),
+    deadline=None,
+    print_blob=True,
+    database=DirectoryBasedExampleDatabase(".hypothesis/examples"),
+    suppress_health_check=[
+        HealthCheck.too_slow,
+        HealthCheck.data_too_large,
+        HealthCheck.filter_too_much,
+        HealthCheck.large_base_example,
+    ],
+)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "dev"))
 
 

@@ -82,6 +82,13 @@ class Reason(enum.StrEnum):
     """It fits an empty frame but not in the bits the chosen, higher-scoring messages left."""
 
 
+def _finite(value: float) -> bool:
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an integer too large for a float (YAML integers have no bound)
+        return False
+
+
 def _is_real(value: object) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
 
@@ -109,7 +116,7 @@ class QueuePolicy:
     def __post_init__(self) -> None:
         for name in ("priority", "ttl_s", "resend_after_s"):
             value = getattr(self, name)
-            if not _is_real(value) or not math.isfinite(value) or value <= 0:
+            if not _is_real(value) or not _finite(value) or value <= 0:
                 raise ConfigError(f"{name}: must be a finite number > 0, got {value!r}")
         if not isinstance(self.max_queued, int) or isinstance(self.max_queued, bool):
             raise ConfigError(f"max_queued: must be an integer >= 1, got {self.max_queued!r}")

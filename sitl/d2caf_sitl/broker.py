@@ -8,6 +8,20 @@ simulator does. Channel time runs ``time_scale`` times faster than the wall cloc
 time). A frame sent outside the sender's TDMA slot is held until the slot opens.
 
 Run it as ``python -m d2caf_sitl.broker --bind tcp://127.0.0.1:5570 [--config CHANNEL.yaml]``.
+
+Faults and positions are set from outside through control messages on the same socket
+(``[b"control", json]``, answered ``[b"control", json]`` with ``ok`` and the broker's state), from
+any peer, e.g. :func:`broker_control` (the squad launcher and its MCM world process use it):
+
+* ``{"positions": {"3": [east_m, north_m, depth_m]}}`` - where nodes' modems are now (the
+  instances' broker transports only give their start position);
+* ``{"partition": [[1, 2], [3, 4, 5]]}`` - split the squad: a delivery between two groups is
+  lost (counted in ``partitioned``); a node in no group hears and is heard by nobody;
+  ``{"partition": null}`` heals;
+* ``{"drop": 0.2, "duplicate": 0.1, "reorder_s": 5.0}`` - after the channel model: drop a
+  delivery, forward it twice, or hold it a uniform random extra 0..``reorder_s`` channel seconds
+  so that later frames overtake it (seeded: ``--seed``); zeros switch them off;
+* ``{"stats": true}`` - just the state: channel statistics and the fault counters.
 """
 
 from __future__ import annotations
@@ -15,6 +29,7 @@ from __future__ import annotations
 import argparse
 import heapq
 import json
+import random
 import signal
 import sys
 import time
@@ -27,7 +42,7 @@ from d2caf.errors import ConfigError, D2cafError, TransportError
 from d2caf.yamlfile import read_yaml
 from d2caf_sitl.channel import AcousticChannel, ChannelConfig, channel_config_from_mapping
 
-__all__ = ["ChannelBroker", "main"]
+__all__ = ["ChannelBroker", "broker_control", "main"]
 
 
 class ChannelBroker:
@@ -41,6 +56,7 @@ class ChannelBroker:
         time_scale: float = 1.0,
         clock: Callable[[], float] = time.monotonic,
         context: zmq.Context[Any] | None = None,
+        seed: int = 0,
     ) -> None:
         if time_scale <= 0:
             raise ConfigError(f"time_scale: {time_scale} is not positive")
@@ -63,6 +79,14 @@ class ChannelBroker:
         self.forwarded = 0
         self.refused = 0
         self._stopping = False
+        # faults applied after the channel model (control messages)
+        self._rng = random.Random(seed)
+        self._groups: dict[int, int] | None = None  # node -> partition group
+        self.drop = 0.0
+        self.duplicate = 0.0
+        self.reorder_s = 0.0
+        self._late: list[tuple[float, int, int, bytes, bytes]] = []  # (due, seq, node, data, meta)
+        self.faults = {"partitioned": 0, "dropped": 0, "duplicated": 0, "reordered": 0}
 
     def now_s(self) -> float:
         """Channel time: seconds since the broker started, times the time scale."""
@@ -89,6 +113,8 @@ class ChannelBroker:
         events = [t for t in (self.channel.next_event_s(),) if t is not None]
         if self._held:
             events.append(self._held[0][0])
+        if self._late:
+            events.append(self._late[0][0])
         wait_s = 0.05
         if events:
             wait_s = min(wait_s, max(0.0, (min(events) - now) / self.time_scale))
@@ -119,9 +145,12 @@ class ChannelBroker:
                 self._set_position(self._node_of(identity), parts[2])
             elif kind == b"frame" and len(parts) == 3:
                 self._frame(self._node_of(identity), parts[2])
+            elif kind == b"control" and len(parts) == 3:
+                state = self.control(json.loads(parts[2]))
+                self._reply(identity, [b"control", json.dumps(state).encode()])
             elif kind == b"bye":
                 self._identities = {n: i for n, i in self._identities.items() if i != identity}
-        except (ValueError, KeyError, D2cafError) as exc:
+        except (ValueError, KeyError, TypeError, D2cafError) as exc:
             self.refused += 1
             self._reply(identity, [b"refused", str(exc).encode()])
 
@@ -169,18 +198,108 @@ class ChannelBroker:
                 if identity is not None:
                     self._reply(identity, [b"refused", str(exc).encode()])
 
+    def control(self, command: Mapping[str, Any]) -> dict[str, Any]:
+        """Apply a control command (see the module documentation); the broker's state."""
+        if not isinstance(command, Mapping):
+            raise ValueError("control: expected a JSON object")
+        known = {"positions", "partition", "drop", "duplicate", "reorder_s", "stats"}
+        unknown = sorted(set(command) - known)
+        if unknown:
+            raise ValueError(
+                f"control.{unknown[0]}: unknown key; known: {', '.join(sorted(known))}"
+            )
+        for node, where in (command.get("positions") or {}).items():
+            east_m, north_m, depth_m = [*map(float, where), 0.0, 0.0][:3]
+            self.channel.set_position(int(node), east_m, north_m, depth_m)
+        if "partition" in command:
+            groups = command["partition"]
+            self._groups = (
+                None
+                if groups is None
+                else {int(node): index for index, group in enumerate(groups) for node in group}
+            )
+        for key in ("drop", "duplicate"):
+            if key in command:
+                value = float(command[key])
+                if not 0.0 <= value <= 1.0:
+                    raise ValueError(f"control.{key}: {value} is not a probability")
+                setattr(self, key, value)
+        if "reorder_s" in command:
+            value = float(command["reorder_s"])
+            if not 0.0 <= value < 1e6:
+                raise ValueError(f"control.reorder_s: {value} is not a delay in seconds")
+            self.reorder_s = value
+        return self.state()
+
+    def state(self) -> dict[str, Any]:
+        """Fault settings, counters and the channel's totals (JSON data)."""
+        stats = self.channel.stats()
+        total = stats.total
+        groups: dict[int, list[int]] = {}
+        for node, group in (self._groups or {}).items():
+            groups.setdefault(group, []).append(node)
+        return {
+            "ok": True,
+            "now_s": self.now_s(),
+            "partition": None if self._groups is None else [sorted(g) for g in groups.values()],
+            "drop": self.drop,
+            "duplicate": self.duplicate,
+            "reorder_s": self.reorder_s,
+            "faults": dict(self.faults),
+            "forwarded": self.forwarded,
+            "refused": self.refused,
+            "nodes": sorted(self._identities),
+            "channel": {
+                "transmissions": stats.transmissions,
+                "receptions": total.sent,
+                "delivered": total.delivered,
+                "lost": total.lost_total,
+                "lost_by_cause": {cause: n for cause, n in total.lost.items() if n},
+            },
+        }
+
     def _forward(self) -> None:
-        for delivery in self.channel.poll(self.now_s()):
-            identity = self._identities.get(delivery.destination)
-            if identity is None:
-                continue  # nobody connected as that node (it left)
-            meta = {
-                "source": delivery.source,
-                "sent_s": delivery.sent_s,
-                "arrival_s": delivery.arrival_s,
-            }
-            if self._reply(identity, [b"delivery", delivery.data, json.dumps(meta).encode()]):
-                self.forwarded += 1
+        now = self.now_s()
+        for delivery in self.channel.poll(now):
+            if self._groups is not None and self._groups.get(delivery.source, -1) != (
+                self._groups.get(delivery.destination, -2)
+            ):
+                self.faults["partitioned"] += 1
+                continue
+            if self.drop and self._rng.random() < self.drop:
+                self.faults["dropped"] += 1
+                continue
+            meta = json.dumps(
+                {
+                    "source": delivery.source,
+                    "sent_s": delivery.sent_s,
+                    "arrival_s": delivery.arrival_s,
+                }
+            ).encode()
+            copies = 1
+            if self.duplicate and self._rng.random() < self.duplicate:
+                self.faults["duplicated"] += 1
+                copies = 2
+            for _ in range(copies):
+                if self.reorder_s:
+                    self.faults["reordered"] += 1
+                    self._sequence += 1
+                    due = now + self._rng.uniform(0.0, self.reorder_s)
+                    heapq.heappush(
+                        self._late, (due, self._sequence, delivery.destination, delivery.data, meta)
+                    )
+                else:
+                    self._deliver(delivery.destination, delivery.data, meta)
+        while self._late and self._late[0][0] <= now:
+            _, _, node, data, meta = heapq.heappop(self._late)
+            self._deliver(node, data, meta)
+
+    def _deliver(self, node: int, data: bytes, meta: bytes) -> None:
+        identity = self._identities.get(node)
+        if identity is None:
+            return  # nobody connected as that node (it left)
+        if self._reply(identity, [b"delivery", data, meta]):
+            self.forwarded += 1
 
     def _reply(self, identity: bytes, parts: list[bytes]) -> bool:
         try:
@@ -188,6 +307,34 @@ class ChannelBroker:
         except zmq.ZMQError:
             return False  # the node went away; the channel lost the frame for it
         return True
+
+
+def broker_control(
+    endpoint: str,
+    command: Mapping[str, Any],
+    *,
+    timeout_s: float = 5.0,
+    context: zmq.Context[Any] | None = None,
+) -> dict[str, Any]:
+    """Send one control command to the broker at ``endpoint``; its answer (the state).
+
+    Raises :class:`TransportError` when the broker does not answer or refuses the command."""
+    socket = (context or zmq.Context.instance()).socket(zmq.DEALER)
+    socket.setsockopt(zmq.LINGER, 0)
+    try:
+        socket.connect(endpoint)
+        socket.send_multipart([b"control", json.dumps(dict(command)).encode()])
+        if socket.poll(int(timeout_s * 1000)) == 0:
+            raise TransportError(f"broker {endpoint}: no answer to control in {timeout_s:g} s")
+        parts = socket.recv_multipart()
+    finally:
+        socket.close(linger=0)
+    if parts[0] == b"control" and len(parts) == 2:
+        answer: dict[str, Any] = json.loads(parts[1])
+        return answer
+    raise TransportError(
+        f"broker {endpoint}: control refused: {parts[-1].decode(errors='replace')}"
+    )
 
 
 def load_channel_config(path: str | None) -> ChannelConfig:
@@ -214,7 +361,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         channel = AcousticChannel(load_channel_config(args.config), seed=args.seed)
-        broker = ChannelBroker(args.bind, channel, time_scale=args.time_scale)
+        broker = ChannelBroker(args.bind, channel, time_scale=args.time_scale, seed=args.seed)
     except D2cafError as exc:
         print(f"broker: error: {exc}", file=sys.stderr)
         return 1
@@ -226,7 +373,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     lost = ", ".join(f"{cause} {count}" for cause, count in total.lost.items() if count)
     print(
         f"broker: {total.sent} frame receptions, {total.delivered} delivered, lost: {lost or 'none'};"
-        f" forwarded {broker.forwarded}, refused {broker.refused}",
+        f" forwarded {broker.forwarded}, refused {broker.refused}; faults {broker.faults}",
         flush=True,
     )
     return 0

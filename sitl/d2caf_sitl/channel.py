@@ -81,7 +81,12 @@ LOSS_CAUSES: tuple[LossCause, ...] = (
 
 
 def _finite(value: float) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    if not isinstance(value, int | float) or isinstance(value, bool):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an integer too large for a float (YAML integers have no bound)
+        return False
 
 
 def _require(condition: bool, name: str, message: str) -> None:
@@ -334,7 +339,7 @@ class ChannelConfig:
         object.__setattr__(self, "blackouts", tuple(self.blackouts))
         if not isinstance(self.rate, ModemRate):
             _require(
-                self.rate in MICROMODEM_RATES,
+                any(self.rate == known for known in MICROMODEM_RATES),  # a list is unhashable
                 "rate",
                 f"{self.rate!r} is not a Micro-Modem rate (known: {sorted(MICROMODEM_RATES)})",
             )

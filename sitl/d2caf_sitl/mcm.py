@@ -46,10 +46,17 @@ ObjectKind = Literal["mine", "clutter"]
 OBJECT_KINDS: tuple[ObjectKind, ...] = ("mine", "clutter")
 
 
+def _finite(value: float) -> bool:
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an integer too large for a float (YAML integers have no bound)
+        return False
+
+
 def _number(
     value: object, name: str, *, positive: bool = False, minimum: float | None = None
 ) -> None:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+    if isinstance(value, bool) or not isinstance(value, int | float) or not _finite(value):
         raise ConfigError(f"{name}: {value!r} is not a number")
     if positive and value <= 0:
         raise ConfigError(f"{name}: {value!r} is not positive")

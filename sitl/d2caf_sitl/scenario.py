@@ -37,6 +37,7 @@ from __future__ import annotations
 import importlib.resources
 import math
 import random
+import reprlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -162,8 +163,15 @@ class Scenario:
 # --------------------------------------------------------------------------- validation helpers
 
 
+# Bounded: YAML aliases make a few lines a structure of billions of items (its repr never ends).
+_REPR = reprlib.Repr()
+_REPR.maxlevel = 3
+_REPR.maxlist = _REPR.maxtuple = _REPR.maxdict = _REPR.maxset = 16
+_REPR.maxstring = _REPR.maxother = _REPR.maxlong = 80
+
+
 def _show(value: object) -> str:
-    text = repr(value)
+    text = _REPR.repr(value)
     return text if len(text) <= 60 else text[:57] + "..."
 
 
@@ -188,10 +196,17 @@ def _keys(
             raise ConfigError(f"{prefix}{key}: required key is missing")
 
 
+def _finite(value: float) -> bool:
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an integer too large for a float (YAML integers have no bound)
+        return False
+
+
 def _num(
     value: object, path: str, *, minimum: float | None = None, positive: bool = False
 ) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+    if isinstance(value, bool) or not isinstance(value, int | float) or not _finite(value):
         raise ConfigError(f"{path}: must be a number, got {_show(value)}")
     if positive and value <= 0:
         raise ConfigError(f"{path}: must be positive, got {value!r}")
@@ -438,6 +453,8 @@ def load_scenario(source: str | Path | Mapping[str, Any]) -> Scenario:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text: {exc.reason} at byte {exc.start}") from None
     return _from_text(text, str(path))
 
 

@@ -16,6 +16,14 @@
   classified by the reacquisition sensor at the vehicle's true position, and a mine-like one
   creates ``identify`` on the instance that did it.
 
+Faults, for the soak (:mod:`d2caf_sitl.soak`): :meth:`SquadSimulation.kill` drops an instance
+as SIGKILL would (no close: the vehicle is not told, the store is not closed) and
+:meth:`SquadSimulation.restart` builds it again on the same store, with new adapters on the
+same vehicles; :meth:`SquadSimulation.cut_command_link` cuts a MAVLink or CAN vehicle's link;
+``medium=`` wraps the acoustic channel (partitions, drops, duplicates: :mod:`d2caf_sitl.faults`).
+Each instance's world store outlives its Application: a :class:`~d2caf.world.MemoryStore` kept
+by the simulation (a disk), or a :class:`~d2caf.world.SQLiteStore` in ``SquadOptions.store_dir``.
+
 Everything runs on the kernel's virtual clock (:class:`~d2caf_sitl.kernel.Simulation`) with one
 random stream per component: a scenario and a seed give the same event log every time.
 """
@@ -25,8 +33,9 @@ from __future__ import annotations
 import itertools
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import can
@@ -35,12 +44,19 @@ from pymavlink.dialects.v20 import common as mavlink2
 from d2caf.adapter import TaskPhase, VehicleAdapter
 from d2caf.app import Application
 from d2caf.config import parse_config
-from d2caf.errors import ConfigError
+from d2caf.errors import ConfigError, UsageError
 from d2caf.plans import PerformanceModel, PlanParams
 from d2caf.tasks import Area as TaskArea
 from d2caf.tasks import Task, TaskId, TaskState
-from d2caf.transport import MediumHub, Received, SharedTransport, Transport
-from d2caf.world import MemoryStore
+from d2caf.transport import (
+    InMemoryTransport,
+    Medium,
+    MediumHub,
+    Received,
+    SharedTransport,
+    Transport,
+)
+from d2caf.world import MemoryStore, SQLiteStore, Store
 from d2caf_adapters.can import CanAdapter
 from d2caf_adapters.ccl import CclAdapter
 from d2caf_adapters.links import MemoryByteLink
@@ -54,7 +70,7 @@ from d2caf_sitl.mcm import Contact, McmWorld, TrackSegment
 from d2caf_sitl.scenario import Scenario, VehicleConfig
 from d2caf_sitl.vehicle import Vehicle
 
-__all__ = ["DATUM", "SquadOptions", "SquadSimulation"]
+__all__ = ["DATUM", "SquadOptions", "SquadSimulation", "instance_agents", "instance_document"]
 
 DATUM = (43.0, 6.0)
 """Latitude and longitude of the scenarios' east/north origin (any point at sea would do)."""
@@ -92,6 +108,9 @@ class SquadOptions:
     settle_s: float = 900.0
     """After the last task is done, how long the squad runs on (news of it spreads) before
     the run stops."""
+    store_dir: Path | None = None
+    """Where each instance's SQLite world store goes (``NAME.sqlite``); None: a MemoryStore
+    per instance, kept by the simulation so that it outlives a killed instance."""
 
 
 @dataclass
@@ -103,8 +122,18 @@ class _Node:
     step: Callable[[float], None]
     adapter: VehicleAdapter | None = None
     app: Application | None = None
-    """The instance its agent runs in (its own, or the gateway's)."""
+    """The instance its agent runs in (its own, or the gateway's); None while it is dead."""
     agent_name: str = ""
+    instance: str = ""
+    """The name of that instance."""
+    link: MemoryByteLink | None = None
+    """MAVLink: the adapter's end of the byte link (a new one after a restart)."""
+    bus: can.BusABC | None = None
+    """CAN: the adapter's bus (a new one after a restart)."""
+    make_adapter: Callable[[], VehicleAdapter | None] = lambda: None
+    """A new adapter on the vehicle's command link (at the build and at each restart)."""
+    cut: bool = False
+    """The command link is cut: nothing passes between adapter and vehicle."""
 
 
 @dataclass
@@ -136,13 +165,16 @@ class SquadSimulation:
         *,
         seed: int | None = None,
         options: SquadOptions = SquadOptions(),
+        medium: Callable[[AcousticChannel], Medium] | None = None,
     ) -> None:
+        """``medium`` wraps the acoustic channel (a fault injector); the hub then uses it."""
         self.scenario = scenario
         self.seed = scenario.seed if seed is None else seed
         self.options = options
         self.sim = Simulation(self.seed)
         self.channel = AcousticChannel(scenario.channel, seed=derive_seed(self.seed, "channel"))
-        self.hub = MediumHub(self.channel, frame_bytes=self.channel.modem.frame_bytes)
+        self.medium: Medium = self.channel if medium is None else medium(self.channel)
+        self.hub = MediumHub(self.medium, frame_bytes=self.channel.modem.frame_bytes)
         self.world: McmWorld = scenario.build_world(self.sim.rng("world"))
         self.sonar = scenario.make_sonar()
         self.sensor = scenario.make_reacquisition_sensor()
@@ -161,6 +193,12 @@ class SquadSimulation:
         self.duplicate_effort_s = 0.0
         self.busy_s = 0.0
         self.tasks_completed_by: dict[str, int] = {}
+        self.stores: dict[str, Store] = {}
+        """Each instance's world store, by instance name (it outlives a killed instance)."""
+        self.dead: set[str] = set()
+        """Instances killed and not (yet) restarted."""
+        self._transports: dict[str, InMemoryTransport] = {}
+        self._configs: dict[str, VehicleConfig] = {}
         self._build()
 
     # -- building -------------------------------------------------------------------------------
@@ -174,6 +212,8 @@ class SquadSimulation:
             self.nodes[config.name] = self._vehicle_node(config)
         for name, gateway in gateways.items():
             transport = self.hub.transport(gateway.node_id, name=f"acoustic-{gateway.node_id}")
+            self._transports[name] = transport
+            self._configs[name] = gateway
             self.channel.set_position(
                 gateway.node_id, gateway.start.east_m, gateway.start.north_m, gateway.start.depth_m
             )
@@ -185,21 +225,30 @@ class SquadSimulation:
             if config.detached:
                 assert config.via is not None
                 node.adapter = self._ccl_adapter(config, shared[config.via], gateways[config.via])
-        for name, gateway in gateways.items():
-            detached = [n for n in self.nodes.values() if n.config.via == name]
-            view = shared[name].view("d2caf", lambda received: True)
-            app = self._app(gateway, view, [(n.config, n.adapter) for n in detached])
-            self.apps[name] = app
-            for n in detached:
-                n.app, n.agent_name = app, n.config.name
+        for name in gateways:
+            self.apps[name] = self._gateway_app(name, shared[name])
         for node in self.nodes.values():
             config = node.config
             if config.detached:
                 continue
             transport = self.hub.transport(config.node_id, name=f"acoustic-{config.node_id}")
-            app = self._app(config, transport, [(config, node.adapter)])
-            self.apps[config.name] = app
-            node.app, node.agent_name = app, config.name
+            self._transports[config.name] = transport
+            self._configs[config.name] = config
+            self.apps[config.name] = self._onboard_app(node, transport)
+
+    def _gateway_app(self, name: str, shared: SharedTransport) -> Application:
+        """The gateway's instance, with the agents of the detached vehicles it tasks."""
+        detached = [n for n in self.nodes.values() if n.config.via == name]
+        view = shared.view("d2caf", lambda received: True)
+        app = self._app(self._configs[name], view, [(n.config, n.adapter) for n in detached])
+        for n in detached:
+            n.app, n.agent_name, n.instance = app, n.config.name, name
+        return app
+
+    def _onboard_app(self, node: _Node, transport: Transport) -> Application:
+        app = self._app(node.config, transport, [(node.config, node.adapter)])
+        node.app, node.agent_name, node.instance = app, node.config.name, node.config.name
+        return app
 
     def _models(self, config: VehicleConfig) -> tuple[PerformanceModel, PlanParams]:
         spec = config.spec
@@ -228,47 +277,68 @@ class SquadSimulation:
                 vehicle=vehicle,
                 intervals_s=_MAVLINK_INTERVALS_S,
             )
-            link = MemoryByteLink(lambda data: stub.receive(data, self.sim.now_s))
+            node = _Node(config, vehicle, lambda now_s: None)
 
             def step_mavlink(now_s: float) -> None:
-                link.deliver(stub.tick(now_s))
+                frames = stub.tick(now_s)
+                if node.link is not None:  # none while its instance is dead: heard by no one
+                    node.link.deliver(frames)
 
-            adapter: VehicleAdapter | None = MavlinkAdapter(
-                link,
-                vehicle_id=config.node_id,
-                name=config.name,
-                target_system=config.node_id,
-                datum_lat_deg=DATUM[0],
-                datum_lon_deg=DATUM[1],
-                capabilities=capabilities,
-                performance=model,
-                plan=plan,
-                battery_wh=vehicle.spec.battery_wh,
-            )
-            return _Node(config, vehicle, step_mavlink, adapter)
+            def mavlink_adapter() -> VehicleAdapter:
+                link = MemoryByteLink(lambda data: stub.receive(data, self.sim.now_s))
+                link.cut = node.cut
+                node.link = link
+                return MavlinkAdapter(
+                    link,
+                    vehicle_id=config.node_id,
+                    name=config.name,
+                    target_system=config.node_id,
+                    datum_lat_deg=DATUM[0],
+                    datum_lon_deg=DATUM[1],
+                    capabilities=capabilities,
+                    performance=model,
+                    plan=plan,
+                    battery_wh=vehicle.spec.battery_wh,
+                )
+
+            node.step, node.make_adapter = step_mavlink, mavlink_adapter
+            node.adapter = mavlink_adapter()
+            return node
         if config.adapter == "can":
             channel = f"{self._bus_channel}-{config.node_id}"
             vehicle_bus = can.Bus(interface="virtual", channel=channel)
-            adapter_bus = can.Bus(interface="virtual", channel=channel)
             can_stub = CanVehicle(
                 vehicle_bus, vehicle=vehicle, nav_hz=1.0, power_hz=0.2, guidance_hz=1.0
             )
             self._buses.append(vehicle_bus)
-            adapter = CanAdapter(
-                adapter_bus,
-                owns_bus=True,
-                vehicle_id=config.node_id,
-                name=config.name,
-                capabilities=capabilities,
-                performance=model,
-                plan=plan,
-                battery_wh=vehicle.spec.battery_wh,
-            )
+            can_node = _Node(config, vehicle, lambda now_s: None)
+
+            def can_adapter() -> VehicleAdapter:
+                adapter_bus = can.Bus(interface="virtual", channel=channel)
+                can_node.bus = adapter_bus
+                return CanAdapter(
+                    adapter_bus,
+                    owns_bus=True,
+                    vehicle_id=config.node_id,
+                    name=config.name,
+                    capabilities=capabilities,
+                    performance=model,
+                    plan=plan,
+                    battery_wh=vehicle.spec.battery_wh,
+                )
 
             def step_can(now_s: float) -> None:
-                can_stub.service(now_s)
+                if not can_node.cut:
+                    can_stub.service(now_s)
+                    return
+                # the link is cut: the vehicle goes on, no frame passes either way
+                while vehicle_bus.recv(timeout=0.0) is not None:
+                    pass
+                can_stub.tick(now_s)
 
-            return _Node(config, vehicle, step_can, adapter)
+            can_node.step, can_node.make_adapter = step_can, can_adapter
+            can_node.adapter = can_adapter()
+            return can_node
         if config.adapter == "ccl":
             gateway = self.scenario.vehicle(config.via) if config.via else None
             ccl = CclVehicle(
@@ -307,40 +377,88 @@ class SquadSimulation:
         transport: Transport,
         agents: list[tuple[VehicleConfig, VehicleAdapter | None]],
     ) -> Application:
-        document: dict[str, Any] = {
-            "instance": {"id": config.node_id, "name": config.name},
-            "message_sets": ["d2caf"],
-            "task_dictionary": "mcm",
-            "world": {"store": "memory"},
-            "status_period_s": self.options.status_period_s,
-            "streams": {
-                "acoustic": {
-                    "transport": {"kind": "broker"},
-                    "message_set": "d2caf",
-                    "frame": {"frame_bytes": self.channel.modem.frame_bytes},
-                    "queues": {
-                        "d2caf.Task": {"priority": 4, "ttl_s": 3600, "ack": True},
-                        "d2caf.TaskUpdate": {"priority": 3, "ttl_s": 900},
-                        "d2caf.Status": {"priority": 1, "ttl_s": 120, "max_queued": 1},
-                        "d2caf.Sync": {"priority": 5, "ttl_s": 60, "max_queued": 1},
-                    },
-                }
-            },
-            "agents": [
-                {
-                    "name": agent.name,
-                    "vehicle_id": agent.node_id,
-                    "adapter": {"kind": agent.adapter},
-                }
-                for agent, _ in agents
-            ],
-            "allocator": {"kind": self.options.allocator},
-        }
+        document = instance_document(
+            config,
+            [agent for agent, _ in agents],
+            self.options,
+            frame_bytes=self.channel.modem.frame_bytes,
+        )
         instance = parse_config(document, f"scenario {self.scenario.name}: {config.name}")
         adapters = {agent.name: adapter for agent, adapter in agents if adapter is not None}
         return Application.build(
-            instance, transports={"acoustic": transport}, store=MemoryStore(), adapters=adapters
+            instance,
+            transports={"acoustic": transport},
+            store=self._store(config.name),
+            adapters=adapters,
         )
+
+    def _store(self, name: str) -> Store:
+        """The instance's world store: the one it had before a restart, else a new one."""
+        store = self.stores.get(name)
+        if store is None:
+            directory = self.options.store_dir
+            if directory is None:
+                store = MemoryStore()
+            else:
+                directory.mkdir(parents=True, exist_ok=True)
+                store = SQLiteStore(directory / f"{name}.sqlite")
+            self.stores[name] = store
+        return store
+
+    # -- faults ---------------------------------------------------------------------------------
+    def kill(self, name: str) -> None:
+        """Kill instance ``name`` as SIGKILL would: its Application is dropped unclosed (its
+        vehicles are not told and fly on; its store keeps what it recorded), its command links
+        die with the process, and its modem hears nothing until :meth:`restart`."""
+        app = self.apps.pop(name, None)
+        if app is None:
+            raise UsageError(f"kill: no live instance {name!r} (live: {', '.join(self.apps)})")
+        self.dead.add(name)
+        vehicles = []
+        for vehicle, node in self.nodes.items():
+            if node.instance != name:
+                continue
+            vehicles.append(vehicle)
+            node.app, node.adapter, node.link = None, None, None
+            if node.bus is not None:
+                node.bus.shutdown()  # the OS closes a killed process's sockets
+                node.bus = None
+            self._phases.pop(vehicle, None)
+        self.sim.log("instance_killed", instance=name, vehicles=vehicles)
+
+    def restart(self, name: str) -> Application:
+        """Start killed instance ``name`` again from its store, with new adapters on its
+        vehicles' command links; what its modem heard while it was dead is lost."""
+        if name not in self.dead:
+            raise UsageError(f"restart: instance {name!r} was not killed")
+        self.dead.discard(name)
+        now_s = self.sim.now_s
+        transport = self._transports[name]
+        transport.receive(now_s)  # frames that arrived while the process was dead
+        mine = [node for node in self.nodes.values() if node.instance == name]
+        for node in mine:
+            node.adapter = node.make_adapter()
+        if self._configs[name].role == "gateway":
+            shared = SharedTransport(transport)
+            for node in mine:
+                node.adapter = self._ccl_adapter(node.config, shared, self._configs[name])
+            app = self._gateway_app(name, shared)
+        else:
+            app = self._onboard_app(mine[0], transport)
+        self.apps[name] = app
+        self.sim.log("instance_restarted", instance=name, vehicles=[n.config.name for n in mine])
+        return app
+
+    def cut_command_link(self, vehicle: str, cut: bool = True) -> None:
+        """Cut (or mend) the command link between vehicle ``vehicle`` and its adapter: MAVLink
+        bytes or CAN frames stop passing either way; the vehicle flies on."""
+        node = self.nodes.get(vehicle)
+        if node is None or node.config.adapter not in ("mavlink", "can"):
+            raise UsageError(f"cut_command_link: {vehicle!r} is not a MAVLink or CAN vehicle")
+        node.cut = cut
+        if node.link is not None:
+            node.link.cut = cut
+        self.sim.log("command_link", vehicle=vehicle, cut=cut)
 
     # -- running --------------------------------------------------------------------------------
     def start(self) -> None:
@@ -360,7 +478,9 @@ class SquadSimulation:
 
     def _place(self, node: _Node) -> None:
         """Where the vehicle's modem is: the channel's ranges and delays follow the vehicle."""
-        if node.vehicle is not None and not node.config.detached:  # a CCL node places itself
+        # a CCL node places itself, on the channel itself only (not through a fault wrapper)
+        places_itself = node.config.detached and self.medium is self.channel
+        if node.vehicle is not None and not places_itself:
             s = node.vehicle.state
             self.channel.set_position(node.config.node_id, s.east_m, s.north_m, s.depth_m)
 
@@ -438,9 +558,12 @@ class SquadSimulation:
                 continue
             progress = adapter.progress
             key = (progress.task_id, progress.phase)
-            if self._phases.get(name) == key:
+            previous = self._phases.get(name)
+            if previous == key:
                 continue
             self._phases[name] = key
+            if previous is not None and previous[1] is TaskPhase.RUNNING:
+                self._missed_done(node, previous[0], progress.task_id, now_s)
             self.sim.log(
                 "vehicle_task",
                 vehicle=name,
@@ -451,6 +574,21 @@ class SquadSimulation:
             if progress.phase is TaskPhase.DONE and progress.task_id is not None:
                 self.tasks_completed_by[name] = self.tasks_completed_by.get(name, 0) + 1
                 self._finished(node, progress.task_id, now_s)
+
+    def _missed_done(
+        self, node: _Node, was: TaskId | None, now: TaskId | None, now_s: float
+    ) -> None:
+        """A task finished and the next one started within one step: the watch saw it running,
+        then the next; the instance knows it was done by this vehicle."""
+        if was is None or was == now or node.app is None or node.app.tasks is None:
+            return
+        task = node.app.tasks.get(was)
+        if task is None or task.state is not TaskState.DONE or task.vehicle != node.config.node_id:
+            return
+        name = node.config.name
+        self.sim.log("vehicle_task", vehicle=name, task=str(was), phase="done", reason="")
+        self.tasks_completed_by[name] = self.tasks_completed_by.get(name, 0) + 1
+        self._finished(node, was, now_s)
 
     def _finished(self, node: _Node, task_id: TaskId, now_s: float) -> None:
         record = self.tasks.get(str(task_id))
@@ -542,11 +680,21 @@ class SquadSimulation:
     def _check_complete(self, now_s: float) -> None:
         if self.mission_complete_s is not None or not self.tasks:
             return
-        if all(self._done_anywhere(record.task_id) for record in self.tasks.values()):
+        if all(
+            self._done_anywhere(record.task_id)
+            for record in self.tasks.values()
+            if not self.dead or self._known_anywhere(record.task_id)  # else lost with its creator
+        ):
             self.mission_complete_s = now_s
             self.sim.log("mission_complete", tasks=len(self.tasks))
             # run on a little so that the last outcomes reach every instance, then stop
             self.sim.after(self.options.settle_s, self.sim.stop, label="settle")
+
+    def _known_anywhere(self, task_id: TaskId) -> bool:
+        return any(
+            app.tasks is not None and app.tasks.get(task_id) is not None
+            for app in self.apps.values()
+        )
 
     def _done_anywhere(self, task_id: TaskId) -> bool:
         return self.final_state(task_id) in (TaskState.DONE, TaskState.CANCELLED)
@@ -661,6 +809,63 @@ class SquadSimulation:
         return SquadRun(
             self.sim.now_s, wall_s, self.mission_complete_s, self.sim.log_digest(), self.tasks
         )
+
+
+def instance_document(
+    config: VehicleConfig,
+    agents: Sequence[VehicleConfig],
+    options: SquadOptions,
+    *,
+    frame_bytes: int,
+) -> dict[str, Any]:
+    """The instance configuration document of ``config`` (a vehicle with d2caf onboard, or a
+    gateway) acting for ``agents``: in-memory store, a ``broker`` acoustic stream whose transport
+    the caller supplies or completes (the simulator's hub, or the channel broker's endpoint)."""
+    document: dict[str, Any] = {
+        "instance": {"id": config.node_id, "name": config.name},
+        "message_sets": ["d2caf"],
+        "task_dictionary": "mcm",
+        "world": {"store": "memory"},
+        "status_period_s": options.status_period_s,
+        "streams": {
+            "acoustic": {
+                "transport": {"kind": "broker"},
+                "message_set": "d2caf",
+                "frame": {"frame_bytes": frame_bytes},
+                "queues": {
+                    "d2caf.Task": {"priority": 4, "ttl_s": 3600, "ack": True},
+                    "d2caf.TaskUpdate": {"priority": 3, "ttl_s": 900},
+                    "d2caf.Status": {"priority": 1, "ttl_s": 120, "max_queued": 1},
+                    "d2caf.Sync": {"priority": 5, "ttl_s": 60, "max_queued": 1},
+                },
+            }
+        },
+        "agents": [
+            {
+                "name": agent.name,
+                "vehicle_id": agent.node_id,
+                "adapter": {"kind": agent.adapter},
+            }
+            for agent in agents
+        ],
+        "allocator": {"kind": options.allocator},
+    }
+    return document
+
+
+def instance_agents(scenario: Scenario) -> dict[str, list[VehicleConfig]]:
+    """Every d2caf instance of a scenario by name, with the vehicles its agents act for: a
+    gateway for its detached vehicles, then each vehicle with d2caf onboard for itself."""
+    instances: dict[str, list[VehicleConfig]] = {}
+    for gateway in scenario.vehicles:
+        if gateway.role == "gateway":
+            instances[gateway.name] = [
+                v for v in scenario.vehicles if v.role != "gateway" and v.via == gateway.name
+            ]
+    for vehicle in scenario.vehicles:
+        if vehicle.role != "gateway" and not vehicle.detached:
+            instances[vehicle.name] = [vehicle]
+    return instances
 
 
 _STATE_ORDER = (

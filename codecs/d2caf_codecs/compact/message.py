@@ -363,6 +363,8 @@ class MessageSet(CodecSet):
 
     def decode_many_bits(self, value: int, nbits: int, pos: int = 0) -> list[tuple[str, Message]]:
         out: list[tuple[str, Message]] = []
+        if not 0 <= pos <= nbits:  # a start past the end would shift by a negative count
+            raise DecodeError(f"{self.name}: bit {pos} is outside a buffer of {nbits} bits")
         while True:
             rest = nbits - pos
             if rest < 8 and not value & ((1 << rest) - 1):

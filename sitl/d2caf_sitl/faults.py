@@ -1,0 +1,211 @@
+"""Faults of the acoustic medium, for the soak: partitions, drop bursts, duplicates, reordering.
+
+:class:`FaultyMedium` wraps a :class:`~d2caf.transport.Medium` (the
+:class:`~d2caf_sitl.channel.AcousticChannel`) and changes what its :meth:`poll` hands over,
+during scheduled windows:
+
+- :class:`Partition`: the squad is split in two (the nodes of ``group`` and the others); a frame
+  sent across the split while it lasts is lost, then the split heals.
+- :class:`DropBurst`: every frame that arrives in the window is lost with probability ``loss``.
+- :class:`Duplicate`: a frame arriving in the window is delivered a second time, ``delay_s``
+  later, with probability ``probability`` (a repeater, a multipath echo decoded twice).
+- :class:`Reorder`: a frame arriving in the window is held back a random time up to
+  ``max_delay_s`` with probability ``probability``, so later frames overtake it.
+
+Sans-I/O like the channel: time is the ``now_s`` given, randomness comes from the seed, and a
+seed and a call sequence give the same deliveries. Frames keep their bytes: the d2caf frame
+layer (CRC, counters, replay window) sees duplicates and late frames as it would at sea.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import heapq
+import math
+import random
+from collections import Counter
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+from d2caf.errors import UsageError
+from d2caf.transport import Delivery, Medium
+
+__all__ = ["DropBurst", "Duplicate", "FaultyMedium", "MediumFault", "Partition", "Reorder"]
+
+
+@dataclass(frozen=True)
+class _Window:
+    start_s: float
+    end_s: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.start_s) and math.isfinite(self.end_s)):
+            raise UsageError(f"{type(self).__name__}: start_s and end_s must be finite")
+        if self.end_s <= self.start_s:
+            raise UsageError(
+                f"{type(self).__name__}: end_s {self.end_s:g} must be after start_s "
+                f"{self.start_s:g}"
+            )
+
+    def covers(self, time_s: float) -> bool:
+        return self.start_s <= time_s < self.end_s
+
+
+def _check_probability(value: float, name: str) -> None:
+    if not (math.isfinite(value) and 0.0 <= value <= 1.0):
+        raise UsageError(f"{name}: {value!r} is not a probability in [0, 1]")
+
+
+@dataclass(frozen=True)
+class Partition(_Window):
+    """The nodes of ``group`` and the others cannot hear each other in [start_s, end_s)."""
+
+    group: frozenset[int] = frozenset()
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.group:
+            raise UsageError("Partition: group is empty (nothing to split off)")
+
+    def splits(self, a: int, b: int) -> bool:
+        return (a in self.group) != (b in self.group)
+
+
+@dataclass(frozen=True)
+class DropBurst(_Window):
+    """Frames arriving in [start_s, end_s) are lost with probability ``loss``."""
+
+    loss: float = 1.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _check_probability(self.loss, "DropBurst.loss")
+
+
+@dataclass(frozen=True)
+class Duplicate(_Window):
+    """Frames arriving in the window come again ``delay_s`` later with ``probability``."""
+
+    probability: float = 0.5
+    delay_s: float = 7.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _check_probability(self.probability, "Duplicate.probability")
+        if not (math.isfinite(self.delay_s) and self.delay_s > 0):
+            raise UsageError(f"Duplicate.delay_s: {self.delay_s!r} is not a positive time")
+
+
+@dataclass(frozen=True)
+class Reorder(_Window):
+    """Frames arriving in the window are held up to ``max_delay_s`` with ``probability``."""
+
+    probability: float = 0.5
+    max_delay_s: float = 30.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _check_probability(self.probability, "Reorder.probability")
+        if not (math.isfinite(self.max_delay_s) and self.max_delay_s > 0):
+            raise UsageError(f"Reorder.max_delay_s: {self.max_delay_s!r} is not a positive time")
+
+
+MediumFault = Partition | DropBurst | Duplicate | Reorder
+
+
+class FaultyMedium:
+    """A :class:`~d2caf.transport.Medium` that applies scheduled faults to another's deliveries.
+
+    ``stats`` counts what was done: ``partitioned``, ``dropped``, ``duplicated``, ``reordered``.
+    Other attributes (``set_position``, ``stats()`` of the channel, ...) are the inner medium's:
+    use ``inner`` for them.
+    """
+
+    def __init__(self, inner: Medium, faults: Iterable[MediumFault] = (), *, seed: int = 0) -> None:
+        self.inner = inner
+        self.faults: list[MediumFault] = list(faults)
+        self.stats: Counter[str] = Counter()
+        self._rng = random.Random(seed)
+        self._held: list[tuple[float, int, Delivery]] = []  # heap by new arrival time
+        self._sequence = 0
+
+    def add(self, fault: MediumFault) -> None:
+        self.faults.append(fault)
+
+    def partitioned(self, a: int, b: int, time_s: float) -> bool:
+        """Whether a partition separates nodes ``a`` and ``b`` at ``time_s``."""
+        return any(
+            isinstance(f, Partition) and f.covers(time_s) and f.splits(a, b) for f in self.faults
+        )
+
+    # -- the Medium protocol ----------------------------------------------------------------
+    def transmit(self, node: int, data: bytes, now_s: float) -> object:
+        return self.inner.transmit(node, data, now_s)
+
+    def next_transmit_s(self, node: int, now_s: float) -> float:
+        return self.inner.next_transmit_s(node, now_s)
+
+    def in_blackout(self, node: int, now_s: float) -> bool:
+        """The inner medium's scheduled blackouts (a partition is not known in advance)."""
+        known = getattr(self.inner, "in_blackout", None)
+        return bool(known(node, now_s)) if callable(known) else False
+
+    def poll(self, now_s: float) -> list[Delivery]:
+        out: list[Delivery] = []
+        for delivery in self.inner.poll(now_s):
+            out.extend(self._apply(delivery))
+        while self._held and self._held[0][0] <= now_s:
+            out.append(heapq.heappop(self._held)[2])
+        out.sort(key=lambda d: d.arrival_s)
+        return out
+
+    # -- internals ---------------------------------------------------------------------------
+    def _apply(self, delivery: Delivery) -> list[Delivery]:
+        source, destination = delivery.source, delivery.destination
+        at_s = delivery.arrival_s
+        for fault in self.faults:
+            # lost if the split covers any part of its time in the water
+            if (
+                isinstance(fault, Partition)
+                and fault.splits(source, destination)
+                and fault.start_s < at_s
+                and delivery.sent_s < fault.end_s
+            ):
+                self.stats["partitioned"] += 1
+                return []
+        for fault in self.faults:
+            if (
+                isinstance(fault, DropBurst)
+                and fault.covers(at_s)
+                and self._rng.random() < fault.loss
+            ):
+                self.stats["dropped"] += 1
+                return []
+        out = [delivery]
+        for fault in self.faults:
+            if isinstance(fault, Duplicate) and fault.covers(at_s):
+                if self._rng.random() < fault.probability:
+                    self.stats["duplicated"] += 1
+                    self._hold(dataclasses.replace(delivery, arrival_s=at_s + fault.delay_s))
+            elif (
+                isinstance(fault, Reorder)
+                and fault.covers(at_s)
+                and self._rng.random() < fault.probability
+            ):
+                self.stats["reordered"] += 1
+                delay_s = self._rng.uniform(0.0, fault.max_delay_s)
+                self._hold(dataclasses.replace(delivery, arrival_s=at_s + delay_s))
+                out = []
+        return out
+
+    def _hold(self, delivery: Delivery) -> None:
+        self._sequence += 1
+        heapq.heappush(self._held, (delivery.arrival_s, self._sequence, delivery))
+
+    def next_event_s(self) -> float | None:
+        """When the next delivery (the inner medium's or a held one) becomes final."""
+        inner = getattr(self.inner, "next_event_s", None)
+        times = [t for t in [inner() if callable(inner) else None] if t is not None]
+        if self._held:
+            times.append(self._held[0][0])
+        return min(times) if times else None

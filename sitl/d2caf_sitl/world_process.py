@@ -1,0 +1,360 @@
+"""The MCM world of a squad of processes (``d2caf squad``): sonar, reacquisition sensor, survey tasks.
+
+In the simulator the world reads the vehicles' true state; here every instance is its own process,
+so this process reads what the instances know, over their operator interface (JSON-RPC,
+:mod:`d2caf.rpc`, loopback with ``allow_unauthenticated_writes``):
+
+- ``instance.status`` of every instance with agents, every ``poll_s`` wall seconds: each vehicle's
+  task, phase and reported position and energy. The positions go to the channel broker
+  (``positions`` control message) so that ranges follow the vehicles; the track of a survey
+  vehicle working a ``survey`` task goes through the survey sonar (every ``sensor_period_s`` of
+  mission time) and each new contact becomes a ``reacquire`` task injected on that vehicle's
+  instance (``tasks.inject``); a reacquire reported done is classified by the reacquisition
+  sensor at the reported position, and a mine-like one becomes ``identify`` on the instance that
+  did it.
+- At the start, the operator's survey tasks (the area cut into one strip per survey vehicle) are
+  injected on the first gateway (the topside if there is none), as ``d2caf sim`` does; with no
+  survey vehicle in the scenario none is injected.
+- ``tasks.list`` of every instance: a task's state is the most advanced any instance knows; when
+  every task the world created is done or cancelled the mission is complete.
+
+Simplifications (documented in the squad report): positions are the vehicles' reports (the stubs
+navigate perfectly), not ground truth; busy and duplicated effort are sampled at ``poll_s``.
+
+Everything it knows is written to ``state_path`` (JSON, replaced atomically every poll), which the
+launcher reads for the report. Run as ``python -m d2caf_sitl.world_process PLAN.json``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import signal
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from d2caf.errors import D2cafError
+from d2caf.rpc import RpcClient
+from d2caf_sitl.broker import broker_control
+from d2caf_sitl.kernel import Simulation
+from d2caf_sitl.mcm import Contact, TrackSegment
+from d2caf_sitl.scenario import load_scenario
+
+__all__ = ["STATE_ORDER", "WorldProcess", "best_state", "main"]
+
+STATE_ORDER = ("open", "abandoned", "failed", "claimed", "active", "done", "cancelled")
+"""Task states from the least to the most advanced (as :mod:`d2caf_sitl.squad` ranks them)."""
+
+
+def best_state(states: Sequence[str]) -> str:
+    """The most advanced of the states several instances hold for one task."""
+    return max(states, key=lambda s: STATE_ORDER.index(s) if s in STATE_ORDER else -1)
+
+
+class WorldProcess:
+    """The MCM world over RPC; :meth:`run` until SIGTERM (see the module documentation)."""
+
+    def __init__(self, plan: Mapping[str, Any]) -> None:
+        self.plan = plan
+        self.scenario = load_scenario(plan["scenario"])
+        self.time_scale = float(plan["time_scale"])
+        self.epoch = float(plan["epoch"])
+        self.sim = Simulation(int(plan["seed"]))  # the same seeded streams as ``d2caf sim``
+        self.world = self.scenario.build_world(self.sim.rng("world"))
+        self.sonar = self.scenario.make_sonar()
+        self.sensor = self.scenario.make_reacquisition_sensor()
+        self.instances: dict[str, dict[str, Any]] = dict(plan["instances"])
+        self.clients = {
+            name: RpcClient(spec["rpc"], timeout_s=2.0) for name, spec in self.instances.items()
+        }
+        self.contacts: list[Contact] = []
+        self.tasks: dict[str, dict[str, Any]] = {}
+        self.states: dict[str, str] = {}
+        self.vehicles: dict[str, dict[str, Any]] = {
+            name: {
+                "distance_m": 0.0,
+                "energy_used_wh": None,
+                "tasks_completed": 0,
+                "position": None,
+                "first_energy_pct": None,
+                "phase": None,
+                "task_id": None,
+                "reported": False,
+            }
+            for name in plan["vehicles"]
+        }
+        self.busy_s = 0.0
+        self.duplicate_effort_s = 0.0
+        self.mission_complete_s: float | None = None
+        self.errors: list[str] = []
+        self._track: dict[str, tuple[float, float, float]] = {}
+        self._last_poll_s: float | None = None
+        self._last_sense_s = -math.inf
+        self._stopping = False
+
+    def now_s(self) -> float:
+        """Mission time since the squad started (the scaled clock every process shares)."""
+        return (time.time() - self.epoch) * self.time_scale
+
+    def stop(self) -> None:
+        self._stopping = True
+
+    def _call(self, instance: str, method: str, params: Any = None) -> Any:
+        try:
+            return self.clients[instance].call(method, params)
+        except D2cafError as exc:  # an instance down (killed, restarting): try again later
+            self.errors.append(f"{instance} {method}: {exc}")
+            del self.errors[:-20]
+            # a DEALER that missed an answer is fine to reuse; a fresh one avoids stale replies
+            self.clients[instance].close()
+            self.clients[instance] = RpcClient(self.instances[instance]["rpc"], timeout_s=2.0)
+            return None
+
+    def _inject(self, instance: str, kind: str, east_m: float, north_m: float, **extra: Any) -> str:
+        params = {"task_type": kind, "east_m": east_m, "north_m": north_m, **extra}
+        for _ in range(10):
+            task = self._call(instance, "tasks.inject", params)
+            if task is not None:
+                task_id = str(task["id"]) if "id" in task else _task_key(task["task_id"])
+                return task_id
+            time.sleep(0.2)
+        raise D2cafError(f"{instance}: tasks.inject {kind} did not answer")
+
+    def _record(self, task_id: str, kind: str, contact: Contact | None) -> None:
+        self.tasks[task_id] = {
+            "type": kind,
+            "contact": None if contact is None else contact.id,
+            "object": None if contact is None else contact.object_id,
+            "created_s": round(self.now_s(), 1),
+            "done_s": None,
+        }
+        self.states[task_id] = "open"
+
+    def start_mission(self) -> None:
+        surveyors = [v for v in self.scenario.vehicles if "survey" in v.capabilities]
+        if not surveyors:
+            return
+        area = self.scenario.area
+        width = area.width_m / len(surveyors)
+        target = str(self.plan["mission_instance"])
+        for strip in range(len(surveyors)):
+            task_id = self._inject(
+                target,
+                "survey",
+                area.east_min_m + width * (strip + 0.5),
+                (area.north_min_m + area.north_max_m) / 2.0,
+                area={"width_m": width, "length_m": area.height_m},
+                parameter=round(float(self.plan["lane_spacing_m"])),
+            )
+            self._record(task_id, "survey", None)
+
+    def poll(self) -> None:
+        now = self.now_s()
+        dt = 0.0 if self._last_poll_s is None else now - self._last_poll_s
+        self._last_poll_s = now
+        positions: dict[str, list[float]] = {}
+        working: dict[str, int] = {}
+        for instance, spec in self.instances.items():
+            if not spec.get("agents"):
+                continue
+            status = self._call(instance, "instance.status")
+            if status is None:
+                continue
+            for agent in status["agents"]:
+                name = agent["name"]
+                if name not in self.vehicles:
+                    continue
+                self._vehicle(instance, name, agent, positions)
+                if agent["phase"] == "running" and agent["task_id"] is not None:
+                    working[agent["task_id"]] = working.get(agent["task_id"], 0) + 1
+        for count in working.values():
+            self.busy_s += count * dt
+            self.duplicate_effort_s += (count - 1) * dt
+        if positions:
+            with contextlib.suppress(D2cafError):
+                broker_control(str(self.plan["broker"]), {"positions": positions}, timeout_s=1.0)
+        if now - self._last_sense_s >= float(self.plan["sensor_period_s"]):
+            self._last_sense_s = now
+            self._sense(now)
+        self._states()
+
+    def _vehicle(
+        self, instance: str, name: str, agent: Mapping[str, Any], positions: dict[str, list[float]]
+    ) -> None:
+        record = self.vehicles[name]
+        spec = self.plan["vehicles"][name]
+        status = agent.get("status")
+        if status is not None:
+            where = (float(status["east_m"]), float(status["north_m"]), float(status["depth_m"]))
+            last = record["position"]
+            if last is not None:
+                record["distance_m"] += math.hypot(where[0] - last[0], where[1] - last[1])
+            record["position"] = where
+            record["reported"] = True
+            energy = status.get("energy_pct")
+            if energy is not None and spec.get("battery_wh"):
+                if record["first_energy_pct"] is None:
+                    record["first_energy_pct"] = float(energy)
+                used = (record["first_energy_pct"] - float(energy)) / 100.0 * spec["battery_wh"]
+                record["energy_used_wh"] = max(0.0, used)
+            if spec.get("place_on_broker"):
+                positions[str(spec["node"])] = list(where)
+        phase, task_id = agent["phase"], agent["task_id"]
+        if (phase, task_id) != (record["phase"], record["task_id"]):
+            record["phase"], record["task_id"] = phase, task_id
+            print(json.dumps({"event": "vehicle_task", "vehicle": name, "task": task_id,
+                              "phase": phase, "t_s": round(self.now_s(), 1)}), flush=True)  # fmt: skip
+            if phase == "done" and task_id is not None:
+                record["tasks_completed"] += 1
+                self._finished(instance, name, task_id)
+
+    def _finished(self, instance: str, vehicle: str, task_id: str) -> None:
+        task = self.tasks.get(task_id)
+        if task is None or task["done_s"] is not None:
+            return
+        task["done_s"] = round(self.now_s(), 1)
+        contact = next((c for c in self.contacts if c.id == task["contact"]), None)
+        position = self.vehicles[vehicle]["position"]
+        if task["type"] != "reacquire" or contact is None or position is None:
+            return
+        verdict = self.sensor.inspect(self.world, contact, position[:2], self.sim.rng("sensor"))
+        print(json.dumps({"event": "classified", "vehicle": vehicle, "contact": contact.id,
+                          "mine_like": verdict.mine_like}), flush=True)  # fmt: skip
+        if verdict.mine_like:
+            new = self._inject(
+                instance, "identify", contact.east_m, contact.north_m, parameter=contact.id % 65536
+            )
+            self._record(new, "identify", contact)
+
+    def _sense(self, now: float) -> None:
+        for name, spec in self.plan["vehicles"].items():
+            if spec["role"] != "survey":
+                continue
+            record = self.vehicles[name]
+            where = record["position"]
+            if where is None:
+                continue
+            last = self._track.get(name)
+            self._track[name] = (where[0], where[1], now)
+            task = self.tasks.get(record["task_id"] or "")
+            surveying = (
+                record["phase"] == "running" and task is not None and task["type"] == "survey"
+            )
+            if last is None or not surveying:
+                continue
+            segment = TrackSegment(last[0], last[1], where[0], where[1], last[2], now)
+            for contact in self.sonar.detect(self.world, segment, self.sim.rng("sonar")):
+                if any(
+                    math.hypot(c.east_m - contact.east_m, c.north_m - contact.north_m) < 10.0
+                    for c in self.contacts
+                ):
+                    continue  # the vehicle's contact fusion: seen already
+                self.contacts.append(contact)
+                task_id = self._inject(
+                    spec["instance"],
+                    "reacquire",
+                    contact.east_m,
+                    contact.north_m,
+                    parameter=contact.id % 65536,
+                )
+                self._record(task_id, "reacquire", contact)
+
+    def _states(self) -> None:
+        known: dict[str, list[str]] = {}
+        for instance in self.instances:
+            listed = self._call(instance, "tasks.list")
+            for task in listed or []:
+                known.setdefault(_task_key(task["id"]), []).append(str(task["state"]))
+        for task_id, states in known.items():
+            if task_id in self.states:
+                self.states[task_id] = best_state([self.states[task_id], *states])
+        if (
+            self.mission_complete_s is None
+            and self.tasks
+            and all(self.states[t] in ("done", "cancelled") for t in self.tasks)
+        ):
+            self.mission_complete_s = round(self.now_s(), 1)
+            print(json.dumps({"event": "mission_complete", "tasks": len(self.tasks),
+                                  "t_s": self.mission_complete_s}), flush=True)  # fmt: skip
+
+    def state(self) -> dict[str, Any]:
+        mines = {obj.id for obj in self.world.mines}
+        identified = {
+            t["object"]
+            for key, t in self.tasks.items()
+            if t["type"] == "identify" and t["object"] in mines and self.states[key] == "done"
+        }
+        return {
+            "mission_s": round(self.now_s(), 1),
+            "mission_complete_s": self.mission_complete_s,
+            "tasks": {key: {**t, "state": self.states[key]} for key, t in self.tasks.items()},
+            "mines": {
+                "true": len(mines),
+                "detected": len({c.object_id for c in self.contacts if c.object_id in mines}),
+                "identified": len(identified),
+                "contacts": len(self.contacts),
+            },
+            "busy_s": round(self.busy_s, 1),
+            "duplicate_effort_s": round(self.duplicate_effort_s, 1),
+            "vehicles": {
+                name: {
+                    "distance_m": round(v["distance_m"], 1) if v["reported"] else None,
+                    "energy_used_wh": None
+                    if v["energy_used_wh"] is None
+                    else round(v["energy_used_wh"], 1),
+                    "tasks_completed": v["tasks_completed"],
+                }
+                for name, v in self.vehicles.items()
+            },
+            "errors": self.errors[-5:],
+        }
+
+    def _write(self) -> None:
+        path = Path(self.plan["state_path"])
+        scratch = path.with_suffix(".tmp")
+        scratch.write_text(json.dumps(self.state(), indent=1), encoding="utf-8")
+        os.replace(scratch, path)
+
+    def run(self) -> None:
+        poll_s = float(self.plan.get("poll_s", 0.25))
+        self.start_mission()
+        while not self._stopping:
+            started = time.monotonic()
+            self.poll()
+            self._write()
+            time.sleep(max(0.0, poll_s - (time.monotonic() - started)))
+        self._write()
+        for client in self.clients.values():
+            client.close()
+
+
+def _task_key(value: Any) -> str:
+    if isinstance(value, Mapping):
+        return f"{value['creator']}/{value['sequence']}"
+    return str(value)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = list(sys.argv[1:] if argv is None else argv)
+    if len(args) != 1:
+        print("usage: python -m d2caf_sitl.world_process PLAN.json", file=sys.stderr)
+        return 2
+    try:
+        world = WorldProcess(json.loads(Path(args[0]).read_text(encoding="utf-8")))
+    except (OSError, ValueError, KeyError, D2cafError) as exc:
+        print(f"world: error: {exc}", file=sys.stderr)
+        return 1
+    signal.signal(signal.SIGTERM, lambda *_: world.stop())
+    signal.signal(signal.SIGINT, lambda *_: world.stop())
+    print("world: running", flush=True)
+    world.run()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
