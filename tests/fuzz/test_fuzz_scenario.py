@@ -13,9 +13,9 @@ from typing import Any
 import pytest
 import yaml
 from hypothesis import example, given, settings
-from hypothesis import strategies as st
 
 from d2caf.errors import ConfigError
+from d2caf_codecs.conformance.documents import damaged_texts, mutated_documents, yaml_values
 from d2caf_sitl.scenario import Scenario, default_scenario_path, load_scenario
 
 SCENARIOS = sorted(Path(str(default_scenario_path())).parent.glob("*.yaml"))
@@ -28,59 +28,13 @@ def budget(examples: int) -> settings:
     return settings(max_examples=min(examples, settings().max_examples), deadline=None)
 
 
-scalars = (
-    st.none()
-    | st.booleans()
-    | st.integers()
-    | st.integers(min_value=-(10**400), max_value=10**400)
-    | st.floats()
-    | st.text(max_size=12)
-    | st.sampled_from(
-        ["survey", "reacquire", "gateway", "mavlink", "can", "ccl", "detached", "mine"]
-    )
-)
-values = st.recursive(
-    scalars,
-    lambda children: (
-        st.lists(children, max_size=4)
-        | st.dictionaries(scalars.filter(lambda v: not isinstance(v, float)), children, max_size=4)
-    ),
-    max_leaves=12,
+values = yaml_values(
+    ["survey", "reacquire", "gateway", "mavlink", "can", "ccl", "detached", "mine"]
 )
 
 
 def example_documents() -> list[Any]:
     return [yaml.safe_load(path.read_text(encoding="utf-8")) for path in SCENARIOS]
-
-
-def paths(node: Any, prefix: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
-    """Every path to a node of a document (the root is ``()``)."""
-    found = [prefix]
-    if isinstance(node, dict):
-        for key, child in node.items():
-            found += paths(child, (*prefix, key))
-    elif isinstance(node, list):
-        for index, child in enumerate(node):
-            found += paths(child, (*prefix, index))
-    return found
-
-
-def replaced(document: Any, path: tuple[Any, ...], value: Any) -> Any:
-    if not path:
-        return value
-    head, rest = path[0], path[1:]
-    if isinstance(document, dict):
-        return {k: replaced(v, rest, value) if k == head else v for k, v in document.items()}
-    return [replaced(v, rest, value) if i == head else v for i, v in enumerate(document)]
-
-
-@st.composite
-def mutated_examples(draw: st.DrawFn) -> Any:
-    document = draw(st.sampled_from(example_documents()))
-    for _ in range(draw(st.integers(1, 3))):
-        path = draw(st.sampled_from(paths(document)))
-        document = replaced(document, path, draw(values))
-    return document
 
 
 def load_only_config_error(source: Any) -> Scenario | None:
@@ -102,7 +56,11 @@ def test_the_shipped_scenarios_load() -> None:
 
 
 @budget(100)
-@given(document=(values | mutated_examples()).filter(lambda v: isinstance(v, dict)))
+@given(
+    document=(values | mutated_documents(example_documents(), values)).filter(
+        lambda v: isinstance(v, dict)
+    )
+)
 @example(document={"area": {}, "vehicles": [], "duration_s": 10**400})
 @example(  # found by fuzzing: OverflowError in the sensor's number check (sitl mcm.py)
     document={"area": {}, "vehicles": [], "reacquisition_sensor": {"dwell_s": 10**400}}
@@ -122,32 +80,13 @@ def scenario_texts() -> list[bytes]:
     return [path.read_bytes() for path in SCENARIOS]
 
 
-@st.composite
-def file_bytes(draw: st.DrawFn) -> bytes:
-    if draw(st.booleans()):
-        return draw(st.binary(max_size=200))
-    raw = bytearray(draw(st.sampled_from(scenario_texts())))
-    for _ in range(draw(st.integers(1, 4))):
-        at = draw(st.integers(0, len(raw)))
-        action = draw(st.sampled_from(["flip", "cut", "insert"]))
-        if action == "flip" and at < len(raw):
-            raw[at] ^= 1 << draw(st.integers(0, 7))
-        elif action == "cut":
-            del raw[at : at + draw(st.integers(1, 40))]
-        else:
-            raw[at:at] = draw(
-                st.binary(max_size=6) | st.sampled_from([b": ", b"\n  ", b"[", b"{", b"&a ", b"*a"])
-            )
-    return bytes(raw)
-
-
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tmp_path_factory.mktemp("fuzz-scenario")
 
 
 @budget(100)
-@given(raw=file_bytes())
+@given(raw=damaged_texts(scenario_texts()))
 @example(raw=b"\xff\xfe name: x")  # found by fuzzing: UnicodeDecodeError
 @example(raw=b"{" * 2000)  # found by fuzzing: RecursionError in the YAML composer
 def test_load_scenario_file_raises_only_config_error(raw: bytes, folder: Path) -> None:
