@@ -10,28 +10,21 @@ distances it never commanded).
 
 from __future__ import annotations
 
-import os
 from typing import Any
 
 import can
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from d2caf.errors import AdapterError
 from d2caf.mcm import MCM_TASKS
 from d2caf.tasks import Task, TaskManager
 from d2caf_adapters.can import CanAdapter, load_dbc
+from d2caf_codecs.conformance.fuzzing import budget
 
 DB, _ = load_dbc(None)
 READ = ["NAV", "POWER", "GUIDANCE", "HEARTBEAT"]
 IDS = [DB.get_message_by_name(name).frame_id for name in [*READ, "GOTO", "HOLD", "ABORT"]]
-
-
-def budget(examples: int) -> settings:
-    """``examples`` under the dev and ci profiles; the profile's own count under ``make fuzz``."""
-    if os.environ.get("HYPOTHESIS_PROFILE") == "fuzz":
-        return settings(deadline=None)
-    return settings(max_examples=min(examples, settings().max_examples), deadline=None)
 
 
 class MemoryBus(can.BusABC):

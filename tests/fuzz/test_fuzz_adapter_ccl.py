@@ -9,9 +9,7 @@ another node and from none, with and without a send time.
 
 from __future__ import annotations
 
-import os
-
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from d2caf.errors import AdapterError
@@ -20,19 +18,13 @@ from d2caf.tasks import Area, Task, TaskManager
 from d2caf.transport import Received, Transport
 from d2caf_adapters.ccl import CclAdapter
 from d2caf_codecs.ccl import ccl_message_set
+from d2caf_codecs.conformance.fuzzing import budget
 from d2caf_codecs.conformance.strategies import frames, valid_values
 
 CCL = ccl_message_set()
 DATUM = (41.5, -70.7)
 VEHICLE_NODE = 7
 NAMES = sorted(CCL.codecs)
-
-
-def budget(examples: int) -> settings:
-    """``examples`` under the dev and ci profiles; the profile's own count under ``make fuzz``."""
-    if os.environ.get("HYPOTHESIS_PROFILE") == "fuzz":
-        return settings(deadline=None)
-    return settings(max_examples=min(examples, settings().max_examples), deadline=None)
 
 
 class Inbox(Transport):

@@ -12,8 +12,10 @@ from __future__ import annotations
 import os
 from typing import Any
 
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
+
+from d2caf_codecs.conformance.fuzzing import budget
 
 os.environ["MAVLINK20"] = "1"
 
@@ -63,13 +65,6 @@ _LIKELY = {
     "autopilot": [3, 12],
     "custom_mode": [0, 3, 4, 10, 19],
 }
-
-
-def budget(examples: int) -> settings:
-    """``examples`` under the dev and ci profiles; the profile's own count under ``make fuzz``."""
-    if os.environ.get("HYPOTHESIS_PROFILE") == "fuzz":
-        return settings(deadline=None)
-    return settings(max_examples=min(examples, settings().max_examples), deadline=None)
 
 
 def field_values(name: str, kind: str, length: int) -> st.SearchStrategy[Any]:

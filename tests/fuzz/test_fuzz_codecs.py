@@ -8,28 +8,21 @@ back to back with the same damage. A decoded message must be JSON-ready through 
 from __future__ import annotations
 
 import json
-import os
 from typing import Any
 
 import pytest
-from hypothesis import example, given, settings
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from d2caf.codec import Codec, CodecRegistry, CodecSet
 from d2caf.errors import DecodeError
 from d2caf_codecs.compact.message import CompactMessage
+from d2caf_codecs.conformance.fuzzing import budget
 from d2caf_codecs.conformance.strategies import frames
 
 REGISTRY = CodecRegistry.from_plugins()
 KEYS = REGISTRY.keys()
 SETS = sorted(REGISTRY.sets())
-
-
-def budget(examples: int) -> settings:
-    """``examples`` under the dev and ci profiles; the profile's own count under ``make fuzz``."""
-    if os.environ.get("HYPOTHESIS_PROFILE") == "fuzz":
-        return settings(deadline=None)
-    return settings(max_examples=min(examples, settings().max_examples), deadline=None)
 
 
 def compact(key: str) -> CompactMessage:

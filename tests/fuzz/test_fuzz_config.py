@@ -7,28 +7,20 @@ bytes, and the examples' text with bytes flipped, cut or inserted.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
 import pytest
 import yaml
-from hypothesis import example, given, settings
+from hypothesis import example, given
 
 from d2caf.config import InstanceConfig, load_config, parse_config
 from d2caf.errors import ConfigError
-from d2caf_codecs.conformance.documents import damaged_texts, mutated_documents, yaml_values
+from d2caf_codecs.conformance.fuzzing import budget, damaged_texts, mutated_documents, yaml_values
 
 REPO = Path(__file__).resolve().parents[2]
 EXAMPLES = sorted((REPO / "examples").glob("*.yaml"))
 ENVIRON = {"D2CAF_ACOUSTIC_KEY": "ab" * 16, "D2CAF_SHORE_KEY": "cd" * 32, "EMPTY": ""}
-
-
-def budget(examples: int) -> settings:
-    """``examples`` under the dev and ci profiles; the profile's own count under ``make fuzz``."""
-    if os.environ.get("HYPOTHESIS_PROFILE") == "fuzz":
-        return settings(deadline=None)
-    return settings(max_examples=min(examples, settings().max_examples), deadline=None)
 
 
 values = yaml_values(["d2caf", "mcm", "sqlite", "broker", "tcp://127.0.0.1:*", "crc-16", "ab" * 16])

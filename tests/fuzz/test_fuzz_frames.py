@@ -9,15 +9,14 @@ genuine frame be refused.
 
 from __future__ import annotations
 
-import os
-
 import pytest
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from d2caf.errors import FrameError
 from d2caf.link.frames import BROADCAST, FrameCodec, FrameConfig
 from d2caf_codecs.compact import MessageSet
+from d2caf_codecs.conformance.fuzzing import budget
 from d2caf_codecs.conformance.strategies import valid_values
 from d2caf_codecs.sets import d2caf_message_set
 
@@ -30,13 +29,6 @@ CONFIGS: dict[str, FrameConfig] = {
     "ip": FrameConfig.for_ip(KEY),
     "wide": FrameConfig(frame_bytes=64, fingerprint_bits=0, counter_bits=32, crc="crc-32"),
 }
-
-
-def budget(examples: int) -> settings:
-    """``examples`` under the dev and ci profiles; the profile's own count under ``make fuzz``."""
-    if os.environ.get("HYPOTHESIS_PROFILE") == "fuzz":
-        return settings(deadline=None)
-    return settings(max_examples=min(examples, settings().max_examples), deadline=None)
 
 
 def with_crc(config: FrameConfig, body: bytes) -> bytes:

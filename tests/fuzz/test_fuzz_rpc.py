@@ -11,13 +11,12 @@ unauthenticated clients. Bad parameters must be answered -32602 (or -32002/-3200
 from __future__ import annotations
 
 import json
-import os
 import uuid
 from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from hypothesis import example, given, settings
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from d2caf.app import Application
@@ -25,13 +24,7 @@ from d2caf.config import RpcConfig, parse_config
 from d2caf.operator import OperatorService
 from d2caf.rpc import INTERNAL_ERROR, RpcServer
 from d2caf.transport import IdealMedium, MediumHub
-
-
-def budget(examples: int) -> settings:
-    """``examples`` under the dev and ci profiles; the profile's own count under ``make fuzz``."""
-    if os.environ.get("HYPOTHESIS_PROFILE") == "fuzz":
-        return settings(deadline=None)
-    return settings(max_examples=min(examples, settings().max_examples), deadline=None)
+from d2caf_codecs.conformance.fuzzing import budget
 
 
 @pytest.fixture(scope="module")

@@ -6,26 +6,18 @@ arbitrary values; files are arbitrary bytes and the shipped scenarios' text, dam
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
 import pytest
 import yaml
-from hypothesis import example, given, settings
+from hypothesis import example, given
 
 from d2caf.errors import ConfigError
-from d2caf_codecs.conformance.documents import damaged_texts, mutated_documents, yaml_values
+from d2caf_codecs.conformance.fuzzing import budget, damaged_texts, mutated_documents, yaml_values
 from d2caf_sitl.scenario import Scenario, default_scenario_path, load_scenario
 
 SCENARIOS = sorted(Path(str(default_scenario_path())).parent.glob("*.yaml"))
-
-
-def budget(examples: int) -> settings:
-    """``examples`` under the dev and ci profiles; the profile's own count under ``make fuzz``."""
-    if os.environ.get("HYPOTHESIS_PROFILE") == "fuzz":
-        return settings(deadline=None)
-    return settings(max_examples=min(examples, settings().max_examples), deadline=None)
 
 
 values = yaml_values(

@@ -1,6 +1,7 @@
-"""Hypothesis strategies for fuzzing loaders of YAML documents (configs, scenarios, specs).
+"""What fuzz targets share: an example budget, and strategies for loaders of YAML documents.
 
-Arbitrary values reach the first checks only; a valid document with a few nodes replaced reaches
+:func:`budget` caps examples under the dev and CI hypothesis profiles and leaves the count to a
+long ``fuzz`` profile (``make fuzz``). For loaders (configs, scenarios, specs): arbitrary values reach the first checks only; a valid document with a few nodes replaced reaches
 the checks deep inside it. :func:`yaml_values` draws YAML-like values, :func:`mutated_documents`
 replaces random nodes of given documents with them, and :func:`damaged_texts` flips, cuts and
 inserts bytes in given file texts.
@@ -8,12 +9,28 @@ inserts bytes in given file texts.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from typing import Any
 
+from hypothesis import settings
 from hypothesis import strategies as st
 
-__all__ = ["damaged_texts", "document_paths", "mutated_documents", "replaced", "yaml_values"]
+__all__ = [
+    "budget",
+    "damaged_texts",
+    "document_paths",
+    "mutated_documents",
+    "replaced",
+    "yaml_values",
+]
+
+
+def budget(examples: int) -> settings:
+    """``examples`` under the dev and ci profiles; the profile's own count under ``fuzz``."""
+    if os.environ.get("HYPOTHESIS_PROFILE") == "fuzz":
+        return settings(deadline=None)
+    return settings(max_examples=min(examples, settings().max_examples), deadline=None)
 
 
 def yaml_values(words: Sequence[str] = ()) -> st.SearchStrategy[Any]:
