@@ -351,7 +351,10 @@ class Application:
         before = self.collaborators.get(source)
         changes = self.collaborators.heard(source, key, message, now_s)
         if before is not None and any(c.cause == "revived" for c in changes[:1]):
-            self._catch_up(before.last_heard_s, now_s)
+            # it may have missed, before it fell silent, the last repeats of what was said
+            # shortly before: catch it up on everything whose repeats were not over by then
+            horizon_s = self.config.status_period_s * 2**_REANNOUNCE_TIMES
+            self._catch_up(before.last_heard_s - horizon_s, now_s)
         events = self._collaborator_events(changes)
         self.coalition.on_heard(source, now_s)
         if key == "d2caf.Sync":

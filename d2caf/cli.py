@@ -219,6 +219,7 @@ def cmd_squad(args: argparse.Namespace) -> int:
             workdir=args.workdir,
             restart=args.restart,
             netns=args.netns,
+            **({"faults": args.fault} if args.fault else {}),
         )
     )
 
@@ -245,6 +246,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         pace=args.pace,
         topside=args.topside,
         port=args.port,
+        **({"faults": args.fault} if args.fault else {}),
     )
     return 0 if report.get("mission_complete_s") is not None or args.duration else EXIT_ERROR
 
@@ -303,6 +305,13 @@ def cmd_keys(args: argparse.Namespace) -> int:
     print(f"public key {public} ({load_public_key(public).decode()})")
     print(f"secret key {secret} (keep it; give the public key to the other side)")
     return 0
+
+
+_FAULT_HELP = (
+    "add a fault to the scenario's plan: key=value pairs, e.g. "
+    "kind=restart,instance=reacq-1,at_s=1800,for_s=300 (kinds: restart kill partition drop "
+    "duplicate reorder cut; see docs/running-a-squad.md); repeatable"
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -366,6 +375,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="serve the web page of the running simulation (paced: --pace, default 10)",
     )
     sim.add_argument("--port", type=int, default=8080, help="web page port (with --topside)")
+    sim.add_argument(
+        "--fault", action="append", default=[], metavar="KEY=VALUE,...", help=_FAULT_HELP
+    )
     sim.add_argument("--simulator", default="sitl", help=argparse.SUPPRESS)
     sim.set_defaults(handler=cmd_sim)
 
@@ -404,6 +416,9 @@ def build_parser() -> argparse.ArgumentParser:
     squad.add_argument("--restart", action="store_true", help="restart children that die")
     squad.add_argument(
         "--netns", action="store_true", help="run inside a loopback-only network namespace"
+    )
+    squad.add_argument(
+        "--fault", action="append", default=[], metavar="KEY=VALUE,...", help=_FAULT_HELP
     )
     squad.set_defaults(handler=cmd_squad)
 

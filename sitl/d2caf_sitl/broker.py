@@ -18,10 +18,19 @@ any peer, e.g. :func:`broker_control` (the squad launcher and its MCM world proc
 * ``{"partition": [[1, 2], [3, 4, 5]]}`` - split the squad: a delivery between two groups is
   lost (counted in ``partitioned``); a node in no group hears and is heard by nobody;
   ``{"partition": null}`` heals;
-* ``{"drop": 0.2, "duplicate": 0.1, "reorder_s": 5.0}`` - after the channel model: drop a
-  delivery, forward it twice, or hold it a uniform random extra 0..``reorder_s`` channel seconds
-  so that later frames overtake it (seeded: ``--seed``); zeros switch them off;
+* ``{"drop": 0.2, "duplicate": 0.1, "duplicate_delay_s": 7.0, "reorder": 0.5, "reorder_s": 5.0}``
+  - after the channel model (seeded: ``--seed``): ``drop`` a delivery with that probability;
+  ``duplicate`` it (forward a second copy ``duplicate_delay_s`` channel seconds after the first;
+  default 0: at once); hold a delivery back, with probability ``reorder`` (default 1: every one),
+  a uniform random extra 0..``reorder_s`` channel seconds so that later frames overtake it (a
+  duplicate's copies are held back independently). ``drop``, ``duplicate`` or ``reorder_s`` at 0
+  switch that fault off. Like the simulator's :class:`~d2caf_sitl.faults.Duplicate` and
+  :class:`~d2caf_sitl.faults.Reorder`. Counters: ``duplicated`` counts the copies made,
+  ``reordered`` the deliveries actually held back;
 * ``{"stats": true}`` - just the state: channel statistics and the fault counters.
+
+A command with any bad value is refused as a whole (``[b"refused", reason]``, the reason naming
+the key) and changes nothing.
 """
 
 from __future__ import annotations
@@ -29,6 +38,7 @@ from __future__ import annotations
 import argparse
 import heapq
 import json
+import math
 import random
 import signal
 import sys
@@ -84,6 +94,8 @@ class ChannelBroker:
         self._groups: dict[int, int] | None = None  # node -> partition group
         self.drop = 0.0
         self.duplicate = 0.0
+        self.duplicate_delay_s = 0.0
+        self.reorder = 1.0
         self.reorder_s = 0.0
         self._late: list[tuple[float, int, int, bytes, bytes]] = []  # (due, seq, node, data, meta)
         self.faults = {"partitioned": 0, "dropped": 0, "duplicated": 0, "reordered": 0}
@@ -199,36 +211,32 @@ class ChannelBroker:
                     self._reply(identity, [b"refused", str(exc).encode()])
 
     def control(self, command: Mapping[str, Any]) -> dict[str, Any]:
-        """Apply a control command (see the module documentation); the broker's state."""
+        """Apply a control command (see the module documentation); the broker's state.
+
+        Everything is checked before anything is applied: a refused command changes nothing."""
         if not isinstance(command, Mapping):
             raise ValueError("control: expected a JSON object")
-        known = {"positions", "partition", "drop", "duplicate", "reorder_s", "stats"}
-        unknown = sorted(set(command) - known)
+        unknown = sorted(set(command) - _CONTROL_KEYS)
         if unknown:
             raise ValueError(
-                f"control.{unknown[0]}: unknown key; known: {', '.join(sorted(known))}"
+                f"control.{unknown[0]}: unknown key; known: {', '.join(sorted(_CONTROL_KEYS))}"
             )
-        for node, where in (command.get("positions") or {}).items():
-            east_m, north_m, depth_m = [*map(float, where), 0.0, 0.0][:3]
-            self.channel.set_position(int(node), east_m, north_m, depth_m)
-        if "partition" in command:
-            groups = command["partition"]
-            self._groups = (
-                None
-                if groups is None
-                else {int(node): index for index, group in enumerate(groups) for node in group}
-            )
-        for key in ("drop", "duplicate"):
+        positions = _positions(command.get("positions"))
+        groups = _partition(command["partition"]) if "partition" in command else None
+        settings: dict[str, float] = {}
+        for key, (low, high, what) in _SETTINGS.items():
             if key in command:
-                value = float(command[key])
-                if not 0.0 <= value <= 1.0:
-                    raise ValueError(f"control.{key}: {value} is not a probability")
-                setattr(self, key, value)
-        if "reorder_s" in command:
-            value = float(command["reorder_s"])
-            if not 0.0 <= value < 1e6:
-                raise ValueError(f"control.reorder_s: {value} is not a delay in seconds")
-            self.reorder_s = value
+                value = _number(key, command[key])
+                if not low <= value <= high:  # NaN and inf fail here too
+                    raise ValueError(f"control.{key}: {value} is not {what}")
+                settings[key] = value
+        # apply
+        for node, (east_m, north_m, depth_m) in positions.items():
+            self.channel.set_position(node, east_m, north_m, depth_m)
+        if "partition" in command:
+            self._groups = groups
+        for key, value in settings.items():
+            setattr(self, key, value)
         return self.state()
 
     def state(self) -> dict[str, Any]:
@@ -244,6 +252,8 @@ class ChannelBroker:
             "partition": None if self._groups is None else [sorted(g) for g in groups.values()],
             "drop": self.drop,
             "duplicate": self.duplicate,
+            "duplicate_delay_s": self.duplicate_delay_s,
+            "reorder": self.reorder,
             "reorder_s": self.reorder_s,
             "faults": dict(self.faults),
             "forwarded": self.forwarded,
@@ -276,17 +286,20 @@ class ChannelBroker:
                     "arrival_s": delivery.arrival_s,
                 }
             ).encode()
-            copies = 1
+            delays_s = [0.0]  # of each copy, after now
             if self.duplicate and self._rng.random() < self.duplicate:
                 self.faults["duplicated"] += 1
-                copies = 2
-            for _ in range(copies):
-                if self.reorder_s:
+                delays_s.append(self.duplicate_delay_s)
+            for delay_s in delays_s:
+                # reorder 1 draws nothing: the seeded sequence of reorder_s alone is unchanged
+                if self.reorder_s and (self.reorder >= 1.0 or self._rng.random() < self.reorder):
                     self.faults["reordered"] += 1
+                    delay_s += self._rng.uniform(0.0, self.reorder_s)
+                if delay_s > 0.0:
                     self._sequence += 1
-                    due = now + self._rng.uniform(0.0, self.reorder_s)
                     heapq.heappush(
-                        self._late, (due, self._sequence, delivery.destination, delivery.data, meta)
+                        self._late,
+                        (now + delay_s, self._sequence, delivery.destination, delivery.data, meta),
                     )
                 else:
                     self._deliver(delivery.destination, delivery.data, meta)
@@ -307,6 +320,84 @@ class ChannelBroker:
         except zmq.ZMQError:
             return False  # the node went away; the channel lost the frame for it
         return True
+
+
+_MAX_DELAY_S = 1e6
+_SETTINGS: dict[str, tuple[float, float, str]] = {  # key: (lowest, highest, what it must be)
+    "drop": (0.0, 1.0, "a probability"),
+    "duplicate": (0.0, 1.0, "a probability"),
+    "duplicate_delay_s": (0.0, _MAX_DELAY_S, "a delay in seconds"),
+    "reorder": (0.0, 1.0, "a probability"),
+    "reorder_s": (0.0, _MAX_DELAY_S, "a delay in seconds"),
+}
+_CONTROL_KEYS = frozenset({"positions", "partition", "stats", *_SETTINGS})
+
+
+def _shown(value: object) -> str:
+    """``repr(value)``, kept short for an error message."""
+    try:
+        text = repr(value)
+    except ValueError:  # an int too long to turn into digits
+        return "a huge integer"
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _number(key: str, value: object) -> float:
+    """``value`` as a finite float, or a ValueError naming ``key``."""
+    # bool is an int, and float() would take "0.5": neither is a JSON number
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"control.{key}: {_shown(value)} is not a number")
+    try:
+        number = float(value)
+    except OverflowError:
+        raise ValueError(f"control.{key}: {_shown(value)} is too large") from None
+    if not math.isfinite(number):
+        raise ValueError(f"control.{key}: {_shown(value)} is not a finite number")
+    return number
+
+
+def _node(key: str, value: object) -> int:
+    if isinstance(value, str) and value.strip().lstrip("+-").isdigit():
+        value = int(value)  # JSON object keys are strings
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value < 2**31:
+        raise ValueError(f"control.{key}: {_shown(value)} is not a node id")
+    return value
+
+
+def _positions(raw: object) -> dict[int, tuple[float, float, float]]:
+    """``{"3": [east_m, north_m, depth_m]}`` (north and depth default to 0), checked."""
+    if raw is None:
+        return {}
+    if not isinstance(raw, Mapping):
+        raise ValueError(
+            "control.positions: expected an object of node: [east_m, north_m, depth_m]"
+        )
+    out: dict[int, tuple[float, float, float]] = {}
+    for node, where in raw.items():
+        key = f"positions.{_shown(node)}"
+        if not isinstance(where, list | tuple) or not 1 <= len(where) <= 3:
+            raise ValueError(f"control.{key}: {_shown(where)} is not [east_m, north_m, depth_m]")
+        east_m, north_m, depth_m = [*(_number(key, v) for v in where), 0.0, 0.0][:3]
+        out[_node(key, node)] = (east_m, north_m, depth_m)
+    return out
+
+
+def _partition(raw: object) -> dict[int, int] | None:
+    """``[[1, 2], [3]]`` as node -> group index; ``None`` heals."""
+    if raw is None:
+        return None
+    if not isinstance(raw, list | tuple):
+        raise ValueError(f"control.partition: {_shown(raw)} is not a list of groups of nodes")
+    groups: dict[int, int] = {}
+    for index, group in enumerate(raw):
+        if not isinstance(group, list | tuple):
+            raise ValueError(f"control.partition: group {_shown(group)} is not a list of nodes")
+        for value in group:
+            node = _node("partition", value)
+            if groups.get(node, index) != index:
+                raise ValueError(f"control.partition: node {node} is in two groups")
+            groups[node] = index
+    return groups
 
 
 def broker_control(

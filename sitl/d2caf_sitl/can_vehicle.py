@@ -10,8 +10,16 @@ Frame layouts come from the shipped DBC file and are encoded and decoded with ca
 wall). :meth:`CanVehicle.service` and :meth:`CanVehicle.run` move frames to and from the bus.
 Frames with an unknown id, a wrong length, an extended id, or the remote/error flag are ignored.
 
+Link cut (the vehicle's CAN link to the controller gone dead while it flies on): while
+:meth:`CanVehicle.run`'s ``link_cut()`` is true, frames received are drained and discarded and the
+status frames are not sent, but the vehicle still ticks (it keeps flying to its goal); ``stats``
+counts them as ``cut_in`` and ``cut_out``. The CLI cuts the link on SIGUSR1 and mends it on
+SIGUSR2, printing ``can_vehicle: link cut`` or ``can_vehicle: link mended`` (one flushed line
+on stdout); the handlers are installed before the ``can_vehicle: serving`` line.
+
 Standalone: ``python -m d2caf_sitl.can_vehicle --interface virtual --channel d2caf`` (python-can
-``virtual`` is per-process; across processes use ``--interface udp_multicast --channel 239.74.163.2``).
+``virtual`` is per-process; across processes use ``--interface udp_multicast --channel 239.74.163.2``;
+``kill -USR1 PID`` cuts its link, ``kill -USR2 PID`` mends it).
 """
 
 from __future__ import annotations
@@ -19,6 +27,7 @@ from __future__ import annotations
 import argparse
 import enum
 import math
+import os
 import signal
 import sys
 import threading
@@ -145,6 +154,8 @@ class CanVehicle:
             "ignored": 0,
             "malformed": 0,
             "sent": 0,
+            "cut_in": 0,  # received while the link was cut: discarded
+            "cut_out": 0,  # due while the link was cut: not sent
         }
 
     # -- state ------------------------------------------------------------------------------------
@@ -341,26 +352,39 @@ class CanVehicle:
         stop: threading.Event | None = None,
         poll_s: float = 0.05,
         time_scale: float = 1.0,
+        link_cut: Callable[[], bool] | None = None,
     ) -> None:
         """Serve the bus on ``clock`` until ``duration_s`` has passed or ``stop`` is set.
 
         ``time_scale``: clock seconds per wall-clock second (a clock running faster than the
-        wall clock waits for frames that much shorter)."""
+        wall clock waits for frames that much shorter). While ``link_cut()`` is true, frames
+        received are discarded and none are sent; the vehicle still ticks (it flies on)."""
         if not math.isfinite(time_scale) or time_scale <= 0:
             raise ConfigError(f"time_scale: {time_scale!r} is not a positive number")
         bus = self._require_bus()
+
+        def cut() -> bool:
+            return link_cut is not None and link_cut()
+
         start = clock()
         while not (stop is not None and stop.is_set()):
             now = clock()
             if duration_s is not None and now - start >= duration_s:
                 return
-            for frame in self.tick(now):
-                bus.send(frame)
+            for frame in self.tick(now):  # ticks even while cut: it flies on
+                if cut():
+                    self.stats["cut_out"] += 1
+                    self.stats["sent"] -= 1  # counted when made; it never went out
+                else:
+                    bus.send(frame)
             due = self.next_due_s()
             wait = poll_s if due is None else max(0.0, min(poll_s, (due - now) / time_scale))
             msg = bus.recv(timeout=wait)
             while msg is not None:
-                self.handle(msg, clock())
+                if cut():
+                    self.stats["cut_in"] += 1  # drained, never seen
+                else:
+                    self.handle(msg, clock())
                 msg = bus.recv(timeout=0.0)
 
 
@@ -370,7 +394,12 @@ _MESSAGES = ("GOTO", "HOLD", "ABORT", "NAV", "POWER", "GUIDANCE", "HEARTBEAT")
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m d2caf_sitl.can_vehicle",
-        description="A simulated vehicle behind a CAN guidance controller (d2caf_can_vehicle.dbc).",
+        description=(
+            "A simulated vehicle behind a CAN guidance controller (d2caf_can_vehicle.dbc)."
+            " SIGUSR1 cuts its link (frames in are discarded, none go out, the vehicle flies"
+            " on), SIGUSR2 mends it; each prints 'can_vehicle: link cut' / 'can_vehicle: link"
+            " mended'."
+        ),
     )
     parser.add_argument("--interface", default="virtual", help="python-can interface")
     parser.add_argument("--channel", default="d2caf", help="python-can channel")
@@ -412,8 +441,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"can_vehicle: {exc}", file=sys.stderr)
         return 2
     stop = threading.Event()
+    cut = threading.Event()
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, lambda *_: stop.set())
+        signal.signal(signal.SIGUSR1, lambda *_: _set_link(cut, True))
+        signal.signal(signal.SIGUSR2, lambda *_: _set_link(cut, False))
     try:
         stub = CanVehicle(
             bus,
@@ -433,6 +465,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             duration_s=args.duration,
             stop=stop,
             time_scale=scale,
+            link_cut=cut.is_set,
         )
     except KeyboardInterrupt:
         pass
@@ -442,6 +475,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         bus.shutdown()
     return 0
+
+
+def _set_link(cut: threading.Event, dead: bool) -> None:
+    """Signal handler: cut or mend the link, and say so on stdout."""
+    if dead:
+        cut.set()
+    else:
+        cut.clear()
+    # os.write to fd 1, not print: a signal landing inside a print would make print re-enter
+    os.write(1, f"can_vehicle: link {'cut' if dead else 'mended'}\n".encode())
 
 
 if __name__ == "__main__":

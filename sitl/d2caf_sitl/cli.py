@@ -8,6 +8,7 @@ contacts and tasks when asked.
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +18,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from d2caf.errors import ConfigError
-from d2caf_sitl.scenario import load_default_scenario, load_scenario
+from d2caf_sitl.scenario import fault_from_text, load_default_scenario, load_scenario
 from d2caf_sitl.squad import SquadOptions, SquadSimulation
 
 __all__ = ["run_sim"]
@@ -36,9 +37,16 @@ def run_sim(
     topside: bool = False,
     port: int = 8080,
     console: Console | None = None,
+    faults: Sequence[str] = (),
 ) -> dict[str, Any]:
-    """Run one simulation; return its report (also written to ``report_path``)."""
+    """Run one simulation; return its report (also written to ``report_path``). ``faults``:
+    more faults for the scenario's plan, each in the ``--fault`` form
+    (:func:`~d2caf_sitl.scenario.fault_from_text`)."""
     scenario = load_default_scenario() if scenario_path is None else load_scenario(scenario_path)
+    if faults:
+        scenario = scenario.with_faults(
+            [fault_from_text(text, f"--fault[{i}]") for i, text in enumerate(faults)]
+        )
     squad = SquadSimulation(scenario, seed=seed, options=SquadOptions(allocator=allocator))
     end_s = scenario.duration_s if duration_s is None else duration_s
     out = console or Console(stderr=True)
@@ -120,4 +128,13 @@ def summary_table(report: dict[str, Any]) -> Table:
         f" acoustic {acoustic['bytes_per_vehicle_per_min']:.1f} B/vehicle/min,"
         f" {acoustic['frames_sent']} frames"
     )
+    faults = report.get("faults") or {}
+    if faults.get("plan"):
+        kinds = ", ".join(str(f["kind"]) for f in faults["plan"])
+        effects = ", ".join(f"{k} {v}" for k, v in faults.get("medium", {}).items())
+        table.caption += (
+            f"; faults: {kinds}"
+            + (f" (frames {effects})" if effects else "")
+            + f", {faults.get('tasks_lost_with_instance', 0)} tasks lost with their instance"
+        )
     return table

@@ -24,13 +24,23 @@ import heapq
 import math
 import random
 from collections import Counter
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 from d2caf.errors import UsageError
 from d2caf.transport import Delivery, Medium
 
-__all__ = ["DropBurst", "Duplicate", "FaultyMedium", "MediumFault", "Partition", "Reorder"]
+__all__ = [
+    "FAULT_KINDS",
+    "DropBurst",
+    "Duplicate",
+    "Fault",
+    "FaultyMedium",
+    "MediumFault",
+    "Partition",
+    "Reorder",
+]
 
 
 @dataclass(frozen=True)
@@ -209,3 +219,82 @@ class FaultyMedium:
         if self._held:
             times.append(self._held[0][0])
         return min(times) if times else None
+
+
+# --------------------------------------------------------------------------- a fault plan
+
+FAULT_KINDS: tuple[str, ...] = (
+    "restart",
+    "kill",
+    "partition",
+    "drop",
+    "duplicate",
+    "reorder",
+    "cut",
+)
+"""Every kind of fault of a plan (a scenario's ``faults``, ``--fault``, the soak's draws)."""
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One fault of a run: ``kind`` on ``target`` from ``start_s`` until ``end_s`` (a restart's
+    or a heal's time; None for a kill for good).
+
+    ``target`` is an instance's name (restart, kill) or a vehicle's (cut: its MAVLink or CAN
+    command link). A scenario's ``faults`` section writes these as documents
+    (:func:`d2caf_sitl.scenario.parse_fault`); :meth:`to_document` gives one back.
+    """
+
+    kind: str
+    start_s: float
+    end_s: float | None
+    target: str = ""
+    group: frozenset[int] = frozenset()
+    """A partition: the node ids split off from the others."""
+    probability: float = 0.0
+    """drop: the loss; duplicate, reorder: the share of frames affected."""
+    delay_s: float = 0.0
+    """duplicate: how much later the copy comes; reorder: the most a frame is held back."""
+
+    def __str__(self) -> str:
+        until = "for good" if self.end_s is None else f"until {self.end_s:.0f} s"
+        what = self.target or (f"group {sorted(self.group)}" if self.group else "")
+        extra = f" p={self.probability:.2f}" if self.probability else ""
+        return f"{self.kind} {what} at {self.start_s:.0f} s {until}{extra}".replace("  ", " ")
+
+    def medium_fault(self) -> MediumFault | None:
+        """The fault of the medium this is (None for faults of instances and links)."""
+        end_s = self.end_s if self.end_s is not None else math.inf
+        if self.kind == "partition":
+            return Partition(self.start_s, end_s, group=self.group)
+        if self.kind == "drop":
+            return DropBurst(self.start_s, end_s, loss=self.probability)
+        if self.kind == "duplicate":
+            return Duplicate(
+                self.start_s, end_s, probability=self.probability, delay_s=self.delay_s
+            )
+        if self.kind == "reorder":
+            return Reorder(
+                self.start_s, end_s, probability=self.probability, max_delay_s=self.delay_s
+            )
+        return None
+
+    def to_document(self, names: Mapping[int, str] | None = None) -> dict[str, Any]:
+        """This fault as a scenario's ``faults`` entry (partition groups by vehicle name when
+        ``names`` maps node ids to names)."""
+        doc: dict[str, Any] = {"kind": self.kind, "at_s": self.start_s}
+        if self.end_s is not None:
+            doc["for_s"] = self.end_s - self.start_s
+        if self.kind in ("restart", "kill"):
+            doc["instance"] = self.target
+        elif self.kind == "cut":
+            doc["vehicle"] = self.target
+        elif self.kind == "partition":
+            doc["group"] = [(names or {}).get(n, n) for n in sorted(self.group)]
+        elif self.kind == "drop":
+            doc["loss"] = self.probability
+        elif self.kind == "duplicate":
+            doc.update(probability=self.probability, delay_s=self.delay_s)
+        elif self.kind == "reorder":
+            doc.update(probability=self.probability, max_delay_s=self.delay_s)
+        return doc

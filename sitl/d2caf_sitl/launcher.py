@@ -27,6 +27,12 @@ the whole squad in a new loopback-only network namespace (``unshare -rn``) so no
 Supervision: each child's output is printed with a ``[name]`` prefix; a child that dies is
 reported (``--restart`` restarts it); SIGINT/SIGTERM or the end stops every child (SIGTERM, then
 SIGKILL after a grace period), world first, broker last.
+
+Faults: the scenario's fault plan (``faults``, and ``--fault`` entries) is carried out on
+mission time by :class:`FaultRunner`: ``restart``/``kill`` SIGKILL an instance (and start it
+again on its SQLite store), ``cut`` sends SIGUSR1 (SIGUSR2 to mend) to a MAVLink or CAN stub,
+which then drops every byte or frame both ways and flies on, and the medium's faults set the
+broker's control state. The report's ``faults`` says what was applied when.
 """
 
 from __future__ import annotations
@@ -50,18 +56,33 @@ from typing import IO, Any
 
 import yaml
 
-from d2caf.errors import ConfigError, D2cafError, TransportError
+from d2caf.errors import ConfigError, D2cafError, TransportError, UsageError
 from d2caf.geo import local_to_latlon
 from d2caf.rpc import RpcClient
 from d2caf.yamlfile import read_yaml
 from d2caf_sitl.broker import broker_control
 from d2caf_sitl.channel import AcousticChannel
-from d2caf_sitl.scenario import Scenario, VehicleConfig, default_scenario_path, load_scenario
+from d2caf_sitl.faults import Fault
+from d2caf_sitl.scenario import (
+    Scenario,
+    VehicleConfig,
+    default_scenario_path,
+    fault_from_text,
+    load_scenario,
+)
 from d2caf_sitl.squad import DATUM, SquadOptions, instance_agents, instance_document
 from d2caf_sitl.vehicle import VehicleSpec
 from d2caf_sitl.world_process import best_state
 
-__all__ = ["ProcessSpec", "Squad", "SquadLayout", "layout_squad", "main", "run_squad"]
+__all__ = [
+    "FaultRunner",
+    "ProcessSpec",
+    "Squad",
+    "SquadLayout",
+    "layout_squad",
+    "main",
+    "run_squad",
+]
 
 _PY = sys.executable
 
@@ -99,6 +120,9 @@ class SquadLayout:
     state_path: Path = Path()
     vehicles: dict[str, dict[str, Any]] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    anchors: dict[int, int] = field(default_factory=dict)
+    """Broker nodes that are not scenario vehicles (the topside, the gateways' CCL modems) ->
+    the vehicle node whose side of a partition they are on."""
 
 
 def layout_squad(
@@ -108,14 +132,20 @@ def layout_squad(
     time_scale: float = 1.0,
     epoch: float | None = None,
     options: SquadOptions | None = None,
+    faults: Sequence[str] = (),
 ) -> SquadLayout:
     """Write the instance configurations, the channel configuration and the world's plan into
-    ``workdir``; return the processes to start (nothing is started)."""
+    ``workdir``; return the processes to start (nothing is started). ``faults``: more faults
+    for the scenario's plan, in the ``--fault`` form."""
     if not time_scale > 0:
         raise ConfigError(f"time_scale: {time_scale!r} is not positive")
     options = options or SquadOptions()
     path = Path(scenario_path)
     scenario = load_scenario(path)
+    if faults:
+        scenario = scenario.with_faults(
+            [fault_from_text(text, f"--fault[{i}]") for i, text in enumerate(faults)]
+        )
     raw = read_yaml(path, ConfigError)
     work = Path(workdir).resolve()
     work.mkdir(parents=True, exist_ok=True)
@@ -144,6 +174,9 @@ def layout_squad(
         channel["tdma"] = tdma
     channel_path = work / "channel.yaml"
     channel_path.write_text(yaml.safe_dump(channel, sort_keys=False), encoding="utf-8")
+    anchor_vehicle = next(iter(gateways.values()), scenario.vehicles[0])
+    layout.anchors[topside_node] = anchor_vehicle.node_id
+    layout.anchors.update({node: gateways[name].node_id for name, node in ccl_nodes.items()})
     layout.notes.append(
         f"topside is broker node {topside_node}; gateway CCL modems are nodes "
         f"{sorted(ccl_nodes.values())}; each has a TDMA slot appended"
@@ -382,7 +415,10 @@ class Squad:
         restart: bool = False,
         out: IO[str] | None = None,
         log_dir: Path | None = None,
+        faults: bool = True,
     ) -> None:
+        """``faults``: carry out the scenario's fault plan (:class:`FaultRunner`) on mission
+        time, from :meth:`check` (which :meth:`wait_for` calls)."""
         self.layout = layout
         self.restart_policy = restart
         self.out = out or sys.stdout
@@ -392,8 +428,12 @@ class Squad:
         self.dead: dict[str, int] = {}
         self.restarts: dict[str, int] = {}
         self._expected_down: set[str] = set()
+        self._started = False
         self._lock = threading.Lock()
         self._threads: list[threading.Thread] = []
+        self.fault_runner: FaultRunner | None = (
+            FaultRunner(self, layout.scenario.faults) if faults else None
+        )
 
     def _say(self, name: str, line: str) -> None:
         with self._lock:
@@ -411,6 +451,7 @@ class Squad:
                 self.wait_for(lambda: self._broker_up(), wait_s, "the broker answers")
         self.wait_for(self._instances_up, wait_s, "every instance answers RPC")
         self.start_one("world")
+        self._started = True
 
     def _broker_up(self) -> bool:
         try:
@@ -456,7 +497,10 @@ class Squad:
                 self._say(name, line)
 
     def check(self) -> list[str]:
-        """Report (and with the restart policy, restart) children that died; the newly dead."""
+        """Carry out the faults now due; report (and with the restart policy, restart)
+        children that died; the newly dead."""
+        if self.fault_runner is not None and self._started:
+            self.fault_runner.step(self.mission_s())
         newly = []
         for name, process in list(self.procs.items()):
             code = process.poll()
@@ -489,11 +533,13 @@ class Squad:
         self.start_one(name)
 
     def cut_link(self, vehicle: str) -> None:
-        """Cut a vehicle's MAVLink/CAN link: its stub stops (SIGSTOP), sending nothing."""
-        self.procs[f"stub-{vehicle}"].send_signal(signal.SIGSTOP)
+        """Cut a vehicle's MAVLink/CAN link: its stub (SIGUSR1) drops every byte or frame both
+        ways and flies on."""
+        self.procs[f"stub-{vehicle}"].send_signal(signal.SIGUSR1)
 
     def heal_link(self, vehicle: str) -> None:
-        self.procs[f"stub-{vehicle}"].send_signal(signal.SIGCONT)
+        """Mend a cut link (SIGUSR2)."""
+        self.procs[f"stub-{vehicle}"].send_signal(signal.SIGUSR2)
 
     def broker(self, command: Mapping[str, Any]) -> dict[str, Any]:
         """A control command to the broker (partition, drop, duplicate, reorder, stats)."""
@@ -503,6 +549,11 @@ class Squad:
         """Split the squad at the broker into groups of instance or vehicle names."""
         nodes = [sorted({self._node(name) for name in group}) for group in groups]
         return self.broker({"partition": nodes})
+
+    def broker_nodes(self) -> list[int]:
+        """Every node on the broker: the scenario's vehicles, the topside, the CCL modems."""
+        vehicles = {v.node_id for v in self.layout.scenario.vehicles}
+        return sorted(vehicles | set(self.layout.anchors))
 
     def heal(self) -> dict[str, Any]:
         return self.broker({"partition": None})
@@ -583,6 +634,115 @@ class Squad:
                     process.wait(timeout=5)
         for thread in self._threads:
             thread.join(timeout=2)
+
+
+# --------------------------------------------------------------------------- scripted faults
+
+
+@dataclass
+class _FaultEvent:
+    at_s: float
+    fault: Fault
+    begins: bool
+
+
+class FaultRunner:
+    """Carries out a fault plan (:class:`~d2caf_sitl.faults.Fault`, e.g. a scenario's
+    ``faults``) on a running :class:`Squad`, as :class:`~d2caf_sitl.squad.SquadSimulation`
+    does in one process: ``restart`` and ``kill`` are SIGKILL (and a start again from the
+    SQLite store), ``cut`` is SIGUSR1/SIGUSR2 to the vehicle's stub, and the faults of the
+    medium become the broker's control state, recomputed from the faults under way at each
+    change (partition groups: nodes split alike by every partition under way; drop: every
+    loss applied; duplicate, reorder: the strongest).
+
+    :meth:`step` is called with the mission time; every event due is applied once, in order,
+    and recorded in :attr:`applied` (planned and actual mission time)."""
+
+    def __init__(self, squad: Squad, faults: Sequence[Fault]) -> None:
+        self.squad = squad
+        self.faults = list(faults)
+        events = [_FaultEvent(f.start_s, f, True) for f in faults]
+        events += [_FaultEvent(f.end_s, f, False) for f in faults if f.end_s is not None]
+        self._pending = sorted(events, key=lambda e: (e.at_s, e.begins))  # ends first
+        self._active: list[Fault] = []
+        self.applied: list[dict[str, Any]] = []
+
+    @property
+    def done(self) -> bool:
+        """Whether every fault has begun and ended (a kill for good ends at once)."""
+        return not self._pending
+
+    def not_begun(self) -> list[str]:
+        """The faults whose time has not come yet."""
+        return [str(e.fault) for e in self._pending if e.begins]
+
+    def step(self, mission_s: float) -> None:
+        medium_changed = False
+        while self._pending and self._pending[0].at_s <= mission_s:
+            event = self._pending.pop(0)
+            fault = event.fault
+            if fault.medium_fault() is not None:
+                if event.begins:
+                    self._active.append(fault)
+                else:
+                    self._active.remove(fault)
+                medium_changed = True
+            else:
+                self._apply(fault, event.begins)
+            what = ("" if event.begins else "end of ") + str(fault)
+            self.applied.append(
+                {"fault": what, "planned_s": event.at_s, "mission_s": round(mission_s, 1)}
+            )
+            self.squad._say("faults", f"{what} (mission time {mission_s:.0f} s)")
+        if medium_changed:
+            self.squad.broker(self.broker_state())
+
+    def _apply(self, fault: Fault, begins: bool) -> None:
+        squad = self.squad
+        if fault.kind in ("restart", "kill"):
+            if begins:
+                squad.kill(fault.target)
+            else:
+                squad.restart(fault.target)
+        elif fault.kind == "cut":
+            if begins:
+                squad.cut_link(fault.target)
+            else:
+                squad.heal_link(fault.target)
+        else:
+            raise UsageError(f"faults: unknown kind {fault.kind!r}")
+
+    def broker_state(self) -> dict[str, Any]:
+        """The broker's control command for the medium faults under way."""
+        partitions = [f for f in self._active if f.kind == "partition"]
+        command: dict[str, Any] = {"partition": None}
+        if partitions:
+            anchors = self.squad.layout.anchors
+            groups: dict[tuple[bool, ...], list[int]] = {}
+            for node in self.squad.broker_nodes():
+                side = anchors.get(node, node)
+                groups.setdefault(tuple(side in p.group for p in partitions), []).append(node)
+            command["partition"] = list(groups.values())
+        keep = 1.0
+        for fault in self._active:
+            if fault.kind == "drop":
+                keep *= 1.0 - fault.probability
+        command["drop"] = round(1.0 - keep, 6)
+        duplicate = max(
+            (f for f in self._active if f.kind == "duplicate"),
+            key=lambda f: f.probability,
+            default=None,
+        )
+        command["duplicate"] = 0.0 if duplicate is None else duplicate.probability
+        command["duplicate_delay_s"] = 0.0 if duplicate is None else duplicate.delay_s
+        reorder = max(
+            (f for f in self._active if f.kind == "reorder"),
+            key=lambda f: f.probability,
+            default=None,
+        )
+        command["reorder"] = 0.0 if reorder is None else reorder.probability
+        command["reorder_s"] = 0.0 if reorder is None else reorder.delay_s
+        return command
 
 
 # --------------------------------------------------------------------------- the report
@@ -667,6 +827,7 @@ def squad_report(squad: Squad, wall_time_s: float) -> dict[str, Any]:
             "dead": dict(squad.dead),
             "restarts": dict(squad.restarts),
         },
+        "faults": _fault_report(squad, broker),
         "collaborators": squad.rpc(topside, "collaborators.list"),
         "link_stats": link,
         "broker": {k: v for k, v in broker.items() if k != "ok"},
@@ -676,6 +837,24 @@ def squad_report(squad: Squad, wall_time_s: float) -> dict[str, Any]:
             " energy uses the stubs' default batteries for MAVLink and CAN",
             "busy_s and duplicate_effort_s are sampled at the world's poll period",
         ],
+    }
+
+
+def _fault_report(squad: Squad, broker: Mapping[str, Any]) -> dict[str, Any]:
+    """The ``faults`` key of the report, as ``d2caf sim`` writes it, plus what was applied when
+    (mission time) and what the run ended before."""
+    layout = squad.layout
+    names = {v.node_id: v.name for v in layout.scenario.vehicles}
+    runner = squad.fault_runner
+    applied = [] if runner is None else list(runner.applied)
+    pending = [] if runner is None else runner.not_begun()
+    return {
+        "plan": [fault.to_document(names) for fault in layout.scenario.faults],
+        "medium": {k: v for k, v in sorted(broker.get("faults", {}).items()) if v},
+        "tasks_lost_with_instance": None,  # the processes do not know who heard what
+        "dead_at_end": sorted(n for n in squad.dead if layout.processes[n].kind == "instance"),
+        "applied": applied,
+        "not_reached": pending,
     }
 
 
@@ -689,6 +868,7 @@ def run_squad(
     restart: bool = False,
     settle_s: float | None = None,
     netns: bool = False,
+    faults: Sequence[str] = (),
 ) -> int:
     """Run a scenario's squad as processes to its end (mission complete and settled, or
     ``duration_s`` of mission time, or SIGINT); write the report. Exit code 0 when the mission
@@ -700,9 +880,11 @@ def run_squad(
         argv += [] if report_path is None else ["--report", str(Path(report_path).resolve())]
         argv += [] if workdir is None else ["--workdir", str(Path(workdir).resolve())]
         argv += ["--restart"] if restart else []
+        for text in faults:
+            argv += ["--fault", text]
         return _in_netns(argv)
     work = Path(workdir) if workdir else Path(tempfile.mkdtemp(prefix="d2caf-squad-"))
-    layout = layout_squad(path, work, time_scale=time_scale)
+    layout = layout_squad(path, work, time_scale=time_scale, faults=faults)
     end_s = layout.scenario.duration_s if duration_s is None else duration_s
     settle = 2 * SquadOptions().status_period_s if settle_s is None else settle_s
     squad = Squad(layout, restart=restart)
@@ -821,6 +1003,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     squad.add_argument("--workdir")
     squad.add_argument("--restart", action="store_true", help="restart children that die")
     squad.add_argument("--netns", action="store_true", help="in a loopback-only net namespace")
+    squad.add_argument("--fault", action="append", default=[], help="key=value,... (repeatable)")
     instance = commands.add_parser("instance", help="d2caf run on the squad's scaled clock")
     instance.add_argument("config")
     instance.add_argument("--time-scale", type=float, required=True)
@@ -846,6 +1029,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             workdir=args.workdir,
             restart=args.restart,
             netns=args.netns,
+            faults=args.fault,
         )
     except D2cafError as exc:
         print(f"squad: error: {exc}", file=sys.stderr)

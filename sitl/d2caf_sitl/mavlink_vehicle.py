@@ -27,6 +27,13 @@ ignored; the signature is checked before the stream timestamp moves
 (:class:`d2caf_adapters.mavlink.VerifyFirstMAVLink`). The UDP shell can drop datagrams both ways
 (``loss``, seeded) to exercise the ground station's retransmissions.
 
+Link cut (a radio or tether gone dead while the vehicle flies on): while ``run_udp``'s
+``link_cut()`` is true, every datagram that arrives is read and discarded (the vehicle never sees
+it) and nothing is sent, but the vehicle keeps ticking: it flies its mission, its clock goes on.
+The CLI cuts the link on SIGUSR1 and mends it on SIGUSR2, printing ``mavlink_vehicle: link cut``
+or ``mavlink_vehicle: link mended`` (one flushed line on stdout). The handlers are installed
+before the first datagram is sent, so a peer that has heard the stub can signal it.
+
 Positions: the vehicle model works in metres east/north of a datum, converted to latitude and
 longitude by :mod:`d2caf.geo` (the same local flat earth as every stub). Altitude is metres above the datum (sea level): depth is
 ``max(0, -alt)``; all three global frames are read that way.
@@ -35,7 +42,8 @@ Time: ``now_s`` is the link clock (timeouts, stream intervals). ``time_scale`` m
 that many times faster than the link clock, so a ground station with wall-clock timeouts can watch a
 mission flown at N x real time.
 
-Standalone: ``python -m d2caf_sitl.mavlink_vehicle --url udpout:127.0.0.1:14550 --sysid 1``.
+Standalone: ``python -m d2caf_sitl.mavlink_vehicle --url udpout:127.0.0.1:14550 --sysid 1``
+(``kill -USR1 PID`` cuts its link, ``kill -USR2 PID`` mends it).
 """
 
 from __future__ import annotations
@@ -46,6 +54,8 @@ import math
 import os
 import random
 import select
+import signal
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
@@ -808,10 +818,13 @@ def run_udp(
     clock: Callable[[], float] = time.monotonic,
     loss: float = 0.0,
     rng: random.Random | None = None,
+    link_cut: Callable[[], bool] | None = None,
 ) -> None:
     """Pump bytes between ``url`` (a pymavlink connection string) and ``vehicle`` in real time.
 
     ``loss`` drops each datagram (both ways) with that probability, drawn from ``rng``.
+    While ``link_cut()`` is true the link is dead: datagrams that arrive are read and discarded,
+    nothing is sent, and the vehicle still ticks (it flies on).
     Returns when ``should_stop()`` is true (checked every ``period_s``); Ctrl-C propagates.
     """
     if not 0.0 <= loss < 1.0:
@@ -820,6 +833,9 @@ def run_udp(
 
     def lost() -> bool:
         return loss > 0.0 and draw.random() < loss
+
+    def cut() -> bool:
+        return link_cut is not None and link_cut()
 
     from pymavlink import mavutil
 
@@ -838,14 +854,14 @@ def run_udp(
                     data = conn.recv()
                     if not data:
                         break
-                    if lost():
-                        continue
+                    if cut() or lost():
+                        continue  # read (the socket drains) but never seen
                     for frame in vehicle.receive(bytes(data), now):
-                        if not lost():
+                        if not cut() and not lost():
                             conn.write(frame)
             if clock() >= next_tick:
-                for frame in vehicle.tick(clock() - start):
-                    if not lost():
+                for frame in vehicle.tick(clock() - start):  # ticks even while cut: flies on
+                    if not cut() and not lost():
                         conn.write(frame)
                 next_tick = clock() + period_s
     finally:
@@ -855,7 +871,11 @@ def run_udp(
 def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="python -m d2caf_sitl.mavlink_vehicle",
-        description="A MAVLink 2 vehicle stub (submarine) flying uploaded missions.",
+        description=(
+            "A MAVLink 2 vehicle stub (submarine) flying uploaded missions. SIGUSR1 cuts its"
+            " link (datagrams in are discarded, nothing goes out, the vehicle flies on), SIGUSR2"
+            " mends it; each prints 'mavlink_vehicle: link cut' / 'mavlink_vehicle: link mended'."
+        ),
     )
     parser.add_argument("--url", default="udpout:127.0.0.1:14550", help="pymavlink connection")
     parser.add_argument("--sysid", type=int, default=1)
@@ -894,9 +914,25 @@ def main(argv: Sequence[str] | None = None) -> int:
         time_scale=args.time_scale,
         signing_key=key,
     )
+    cut = threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGUSR1, lambda *_: _set_link(cut, True))
+        signal.signal(signal.SIGUSR2, lambda *_: _set_link(cut, False))
     with contextlib.suppress(KeyboardInterrupt):
-        run_udp(args.url, vehicle, loss=args.loss, rng=random.Random(args.seed))
+        run_udp(
+            args.url, vehicle, loss=args.loss, rng=random.Random(args.seed), link_cut=cut.is_set
+        )
     return 0
+
+
+def _set_link(cut: threading.Event, dead: bool) -> None:
+    """Signal handler: cut or mend the link, and say so on stdout."""
+    if dead:
+        cut.set()
+    else:
+        cut.clear()
+    # os.write to fd 1, not print: a signal landing inside a print would make print re-enter
+    os.write(1, f"mavlink_vehicle: link {'cut' if dead else 'mended'}\n".encode())
 
 
 if __name__ == "__main__":

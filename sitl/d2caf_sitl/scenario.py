@@ -27,6 +27,25 @@ A scenario document (every key optional unless marked)::
         hotel_w: 15, propulsion_w: 30, max_turn_rate_dps: 10, max_depth_rate_mps: 0.5
         nav_drift_pct: 0.3       # navigation drift, % of distance travelled (default 0: none)
         start: {east_m: 0, north_m: 0, depth_m: 0, heading_deg: 0}
+    faults:                      # a fault plan, in mission seconds (see below)
+      - {kind: restart, instance: reacq-1, at_s: 1800, for_s: 300}
+
+The fault plan (``faults``; also ``--fault`` of ``d2caf sim`` and ``d2caf squad``, in the
+``key=value,...`` form of :func:`fault_from_text`). Every entry has ``kind`` and ``at_s``;
+``for_s`` is how long it lasts (every kind but ``kill``, which is for good):
+
+- ``restart``: ``instance`` (a vehicle with d2caf onboard, or a gateway) is killed as SIGKILL
+  would and started again ``for_s`` later from its world store;
+- ``kill``: ``instance`` is killed for good (its tasks are taken over once timeouts expire);
+- ``partition``: ``group`` (vehicle names or node ids) cannot hear the rest of the squad;
+- ``drop``: frames are lost with probability ``loss`` (default 1);
+- ``duplicate``: frames come twice, the copy ``delay_s`` later (default 7), with
+  ``probability`` (default 0.5);
+- ``reorder``: frames are held back up to ``max_delay_s`` (default 30) with ``probability``
+  (default 0.5), so that later ones overtake them;
+- ``cut``: ``vehicle``'s MAVLink or CAN command link is cut (the vehicle flies on).
+
+An instance is killed at most once at a time and never after a kill for good.
 
 Errors are :class:`~d2caf.errors.ConfigError` whose message starts with the key path
 (``vehicles[2].speed_mps: ...``), prefixed with the file name when read from a file.
@@ -34,6 +53,7 @@ Errors are :class:`~d2caf.errors.ConfigError` whose message starts with the key 
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.resources
 import math
 import random
@@ -47,6 +67,7 @@ from d2caf.errors import ConfigError
 from d2caf.mcm import MCM_TASKS
 from d2caf.yamlfile import parse_yaml
 from d2caf_sitl.channel import ChannelConfig, channel_config_from_mapping
+from d2caf_sitl.faults import FAULT_KINDS, Fault
 from d2caf_sitl.mcm import Area, McmWorld, ReacquisitionSensor, SurveySonar, WorldObject
 from d2caf_sitl.vehicle import Vehicle, VehicleSpec, VehicleState
 
@@ -57,8 +78,11 @@ __all__ = [
     "StartPose",
     "VehicleConfig",
     "default_scenario_path",
+    "fault_from_text",
     "load_default_scenario",
     "load_scenario",
+    "parse_fault",
+    "parse_faults",
 ]
 
 Role = Literal["survey", "reacquire", "gateway"]
@@ -133,6 +157,8 @@ class Scenario:
     clutter_density_per_km2: float = 0.0
     survey_sonar: Mapping[str, Any] = field(default_factory=dict)
     reacquisition_sensor: Mapping[str, Any] = field(default_factory=dict)
+    faults: tuple[Fault, ...] = ()
+    """The fault plan (the ``faults`` section), in mission time order."""
 
     def vehicle(self, name: str) -> VehicleConfig:
         for v in self.vehicles:
@@ -152,6 +178,22 @@ class Scenario:
             clutter_count=self.clutter_count,
             clutter_density_per_km2=self.clutter_density_per_km2,
         )
+
+    def with_faults(
+        self, documents: Sequence[Mapping[str, Any]], where: str = "--fault"
+    ) -> Scenario:
+        """This scenario with more faults (entries of a ``faults`` section), checked together
+        with the ones it has; errors name ``where[i]``."""
+        added = [
+            parse_fault(doc, f"{where}[{i}]", self.vehicles) for i, doc in enumerate(documents)
+        ]
+        plan = _plan(
+            [
+                *((f, f"faults[{i}]") for i, f in enumerate(self.faults)),
+                *((f, f"{where}[{i}]") for i, f in enumerate(added)),
+            ]
+        )
+        return dataclasses.replace(self, faults=plan)
 
     def make_sonar(self) -> SurveySonar:
         return SurveySonar(**self.survey_sonar)
@@ -367,6 +409,146 @@ def _sensor(value: object, path: str, kind: type[Any]) -> dict[str, Any]:
     return doc
 
 
+# --------------------------------------------------------------------------- the fault plan
+
+_FAULT_KEYS: dict[str, tuple[str, ...]] = {
+    "restart": ("instance", "for_s"),
+    "kill": ("instance",),
+    "partition": ("group", "for_s"),
+    "drop": ("loss", "for_s"),
+    "duplicate": ("probability", "delay_s", "for_s"),
+    "reorder": ("probability", "max_delay_s", "for_s"),
+    "cut": ("vehicle", "for_s"),
+}
+
+
+def _probability(doc: Mapping[str, Any], key: str, path: str, default: float) -> float:
+    value = _num(doc.get(key, default), f"{path}.{key}")
+    if not 0.0 <= value <= 1.0:
+        raise ConfigError(f"{path}.{key}: must be a probability in [0, 1], got {value!r}")
+    return value
+
+
+def parse_fault(value: object, path: str, vehicles: Sequence[VehicleConfig]) -> Fault:
+    """One entry of a fault plan (see the module documentation), checked against the
+    scenario's ``vehicles``; a :class:`ConfigError` naming ``path`` and the key otherwise."""
+    doc = _mapping(value, path)
+    kind = _str(doc.get("kind"), f"{path}.kind", FAULT_KINDS)
+    own = _FAULT_KEYS[kind]
+    _keys(
+        doc,
+        path,
+        ("kind", "at_s", *own),
+        required=("at_s", *(k for k in own if k in ("instance", "vehicle", "group", "for_s"))),
+    )
+    start_s = _num(doc["at_s"], f"{path}.at_s", minimum=0.0)
+    end_s = None if kind == "kill" else start_s + _num(doc["for_s"], f"{path}.for_s", positive=True)
+    by_name = {v.name: v for v in vehicles}
+    if kind in ("restart", "kill"):
+        instances = [v.name for v in vehicles if v.role == "gateway" or not v.detached]
+        target = _str(doc["instance"], f"{path}.instance")
+        if target not in instances:
+            raise ConfigError(
+                f"{path}.instance: {target!r} is not an instance of the scenario "
+                f"(instances: {', '.join(instances)})"
+            )
+        return Fault(kind, start_s, end_s, target)
+    if kind == "cut":
+        linked = [v.name for v in vehicles if v.adapter in ("mavlink", "can") and not v.detached]
+        target = _str(doc["vehicle"], f"{path}.vehicle")
+        if target not in linked:
+            raise ConfigError(
+                f"{path}.vehicle: {target!r} has no MAVLink or CAN command link "
+                f"(those that do: {', '.join(linked) or 'none'})"
+            )
+        return Fault(kind, start_s, end_s, target)
+    if kind == "partition":
+        raw = doc["group"]
+        if not isinstance(raw, list) or not raw:
+            raise ConfigError(
+                f"{path}.group: must be a non-empty list of vehicles, got {_show(raw)}"
+            )
+        nodes = {v.node_id for v in vehicles}
+        group: set[int] = set()
+        for i, member in enumerate(raw):
+            where = f"{path}.group[{i}]"
+            if isinstance(member, str) and member in by_name:
+                group.add(by_name[member].node_id)
+            elif isinstance(member, int) and not isinstance(member, bool) and member in nodes:
+                group.add(member)
+            else:
+                raise ConfigError(f"{where}: {_show(member)} is not a vehicle name or node id")
+        if group == nodes:
+            raise ConfigError(f"{path}.group: every vehicle is in it (nothing is split off)")
+        return Fault(kind, start_s, end_s, group=frozenset(group))
+    if kind == "drop":
+        return Fault(kind, start_s, end_s, probability=_probability(doc, "loss", path, 1.0))
+    probability = _probability(doc, "probability", path, 0.5)
+    delay_key, default_s = ("delay_s", 7.0) if kind == "duplicate" else ("max_delay_s", 30.0)
+    delay_s = _num(doc.get(delay_key, default_s), f"{path}.{delay_key}", positive=True)
+    return Fault(kind, start_s, end_s, probability=probability, delay_s=delay_s)
+
+
+def parse_faults(value: object, path: str, vehicles: Sequence[VehicleConfig]) -> tuple[Fault, ...]:
+    """A whole ``faults`` section: a list of entries (:func:`parse_fault`), checked together."""
+    if not isinstance(value, list):
+        raise ConfigError(f"{path}: must be a list of faults, got {_show(value)}")
+    return _plan(
+        [
+            (parse_fault(entry, f"{path}[{i}]", vehicles), f"{path}[{i}]")
+            for i, entry in enumerate(value)
+        ]
+    )
+
+
+def _plan(entries: Sequence[tuple[Fault, str]]) -> tuple[Fault, ...]:
+    """The faults in time order, once no instance is killed twice at a time or after a kill
+    for good."""
+    down: dict[str, tuple[float, float, str]] = {}
+    for fault, where in sorted(entries, key=lambda e: e[0].start_s):
+        if fault.kind not in ("restart", "kill"):
+            continue
+        end_s = math.inf if fault.end_s is None else fault.end_s
+        previous = down.get(fault.target)
+        if previous is not None and fault.start_s < previous[1]:
+            what = (
+                "killed for good"
+                if previous[1] == math.inf
+                else "down until " + f"{previous[1]:g} s"
+            )
+            raise ConfigError(
+                f"{where}: instance {fault.target!r} is already {what} by {previous[2]} "
+                f"(from {previous[0]:g} s)"
+            )
+        down[fault.target] = (fault.start_s, end_s, where)
+    return tuple(sorted((f for f, _ in entries), key=lambda f: f.start_s))
+
+
+def fault_from_text(text: str, path: str = "--fault") -> dict[str, Any]:
+    """A fault entry from the command line: ``key=value`` pairs joined by commas, values read
+    as YAML (``kind=partition,group=[survey-1,gateway-1],at_s=600,for_s=300``)."""
+    pairs: list[str] = []
+    depth, current = 0, ""
+    for char in text:
+        depth += {"[": 1, "{": 1, "]": -1, "}": -1}.get(char, 0)
+        if char == "," and depth == 0:
+            pairs.append(current)
+            current = ""
+        else:
+            current += char
+    pairs.append(current)
+    doc: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, raw = pair.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ConfigError(f"{path}: {pair.strip()!r} is not key=value (in {text!r})")
+        if key in doc:
+            raise ConfigError(f"{path}.{key}: given twice")
+        doc[key] = parse_yaml(raw.strip() or "null", f"{path}.{key}", ConfigError)
+    return doc
+
+
 _TOP_KEYS = (
     "name",
     "seed",
@@ -379,6 +561,7 @@ _TOP_KEYS = (
     "reacquisition_sensor",
     "channel",
     "vehicles",
+    "faults",
 )
 
 
@@ -438,6 +621,7 @@ def _scenario(document: object) -> Scenario:
         reacquisition_sensor=_sensor(
             doc.get("reacquisition_sensor", {}), "reacquisition_sensor", ReacquisitionSensor
         ),
+        faults=parse_faults(doc.get("faults", []), "faults", vehicles),
     )
 
 

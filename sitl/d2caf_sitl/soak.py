@@ -44,12 +44,11 @@ from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from d2caf.allocation.lalliance import LAllianceParams
 from d2caf.errors import UsageError
-from d2caf.tasks import TaskId, TaskState
-from d2caf_sitl.faults import DropBurst, Duplicate, FaultyMedium, MediumFault, Partition, Reorder
+from d2caf.tasks import TaskState
+from d2caf_sitl.faults import FAULT_KINDS, Fault
 from d2caf_sitl.kernel import derive_seed
 from d2caf_sitl.scenario import Scenario, load_scenario
 from d2caf_sitl.squad import SquadOptions, SquadSimulation
@@ -68,16 +67,6 @@ __all__ = [
     "soak",
 ]
 
-FAULT_KINDS: tuple[str, ...] = (
-    "restart",
-    "kill",
-    "partition",
-    "drop",
-    "duplicate",
-    "reorder",
-    "cut",
-)
-"""Every kind of fault :func:`draw_faults` can inject."""
 
 SOAK_OPTIONS = SquadOptions(physics_period_s=2.0, app_period_s=4.0)
 """Coarser steps than the default (the soak wants many runs). A run stops as soon as the
@@ -97,46 +86,6 @@ _RSS_BOUND_KB = 16 * 1024
 _OBJECTS_BOUND = 20_000
 """Memory flat: over the last runs, growth below these (a leak of one squad's worth of objects
 per run would pass them within a few runs)."""
-
-
-@dataclass(frozen=True)
-class Fault:
-    """One fault of a run: ``kind`` on ``target`` from ``start_s`` until ``end_s`` (a restart's
-    or a heal's time; None for a kill for good)."""
-
-    kind: str
-    start_s: float
-    end_s: float | None
-    target: str = ""
-    group: frozenset[int] = frozenset()
-    """A partition: the node ids split off from the others."""
-    probability: float = 0.0
-    """drop: the loss; duplicate, reorder: the share of frames affected."""
-    delay_s: float = 0.0
-    """duplicate: how much later the copy comes; reorder: the most a frame is held back."""
-
-    def __str__(self) -> str:
-        until = "for good" if self.end_s is None else f"until {self.end_s:.0f} s"
-        what = self.target or (f"group {sorted(self.group)}" if self.group else "")
-        extra = f" p={self.probability:.2f}" if self.probability else ""
-        return f"{self.kind} {what} at {self.start_s:.0f} s {until}{extra}".replace("  ", " ")
-
-    def medium_fault(self) -> MediumFault | None:
-        """The fault of the medium this is (None for faults of instances and links)."""
-        end_s = self.end_s if self.end_s is not None else math.inf
-        if self.kind == "partition":
-            return Partition(self.start_s, end_s, group=self.group)
-        if self.kind == "drop":
-            return DropBurst(self.start_s, end_s, loss=self.probability)
-        if self.kind == "duplicate":
-            return Duplicate(
-                self.start_s, end_s, probability=self.probability, delay_s=self.delay_s
-            )
-        if self.kind == "reorder":
-            return Reorder(
-                self.start_s, end_s, probability=self.probability, max_delay_s=self.delay_s
-            )
-        return None
 
 
 @dataclass
@@ -308,17 +257,8 @@ def run_one(
         plan = [f for f in faults if isinstance(f, Fault)]
     else:
         plan = draw_faults(seed, scenario, [str(f) for f in faults])
-    medium_faults = [m for m in (f.medium_fault() for f in plan) if m is not None]
-    media: list[FaultyMedium] = []
-
-    def wrap(channel: Any) -> FaultyMedium:
-        media.append(FaultyMedium(channel, medium_faults, seed=derive_seed(seed, "soak-medium")))
-        return media[0]
-
-    squad = SquadSimulation(scenario, seed=seed, options=options, medium=wrap)
-    lost: set[str] = set()
-    for fault in plan:
-        _schedule(squad, fault, lost)
+    squad = SquadSimulation(scenario, seed=seed, options=options, faults=plan)
+    lost = squad.lost_with_instance  # kept up to date by the squad as instances die and return
     quiet_s = max((f.end_s or f.start_s for f in plan), default=0.0)
 
     def converged() -> None:
@@ -351,7 +291,7 @@ def run_one(
         len(squad.tasks),
         lost_with_instance=len(lost),
         max_overlap_s=overlap_s,
-        medium_stats=dict(media[0].stats) if media else {},
+        medium_stats=dict(squad.fault_medium.stats) if squad.fault_medium else {},
         cpu_time_s=cpu_s,
     )
 
@@ -366,50 +306,6 @@ def _unsettled(squad: SquadSimulation, lost: set[str]) -> bool:
             if task is None or task.state not in _SETTLED:
                 return True
     return False
-
-
-def _schedule(squad: SquadSimulation, fault: Fault, lost: set[str]) -> None:
-    sim = squad.sim
-    if fault.kind in ("restart", "kill"):
-        name = fault.target
-
-        def kill() -> None:
-            lost.update(_known_only_to(squad, name))
-            squad.kill(name)
-
-        sim.schedule(fault.start_s, kill, label=f"kill:{name}")
-        if fault.end_s is not None:
-            restart_s = fault.end_s
-
-            def restart() -> None:
-                squad.restart(name)
-                # it is back with its store: what it alone knew is not lost after all
-                app = squad.apps[name]
-                if app.tasks is not None:
-                    lost.difference_update(
-                        key for key in list(lost) if app.tasks.get(TaskId.parse(key)) is not None
-                    )
-
-            sim.schedule(restart_s, restart, label=f"restart:{name}")
-    elif fault.kind == "cut":
-        assert fault.end_s is not None
-        target = fault.target
-        sim.schedule(fault.start_s, lambda: squad.cut_command_link(target), label="cut")
-        sim.schedule(fault.end_s, lambda: squad.cut_command_link(target, False), label="mend")
-
-
-def _known_only_to(squad: SquadSimulation, name: str) -> list[str]:
-    """Tasks that instance ``name`` knows and no other live instance does (yet)."""
-    app = squad.apps.get(name)
-    if app is None or app.tasks is None:
-        return []
-    others = [a for n, a in squad.apps.items() if n != name]
-    return [
-        key
-        for key, record in squad.tasks.items()
-        if app.tasks.get(record.task_id) is not None
-        and all(a.tasks is None or a.tasks.get(record.task_id) is None for a in others)
-    ]
 
 
 # -- checking ------------------------------------------------------------------------------------

@@ -16,11 +16,12 @@
   classified by the reacquisition sensor at the vehicle's true position, and a mine-like one
   creates ``identify`` on the instance that did it.
 
-Faults, for the soak (:mod:`d2caf_sitl.soak`): :meth:`SquadSimulation.kill` drops an instance
+Faults (a scenario's ``faults``, ``d2caf sim --fault``, the soak :mod:`d2caf_sitl.soak`):
+:meth:`SquadSimulation.kill` drops an instance
 as SIGKILL would (no close: the vehicle is not told, the store is not closed) and
 :meth:`SquadSimulation.restart` builds it again on the same store, with new adapters on the
 same vehicles; :meth:`SquadSimulation.cut_command_link` cuts a MAVLink or CAN vehicle's link;
-``medium=`` wraps the acoustic channel (partitions, drops, duplicates: :mod:`d2caf_sitl.faults`).
+``faults=`` (default: the scenario's ``faults``) injects a fault plan (:mod:`d2caf_sitl.faults`).
 Each instance's world store outlives its Application: a :class:`~d2caf.world.MemoryStore` kept
 by the simulation (a disk), or a :class:`~d2caf.world.SQLiteStore` in ``SquadOptions.store_dir``.
 
@@ -64,6 +65,7 @@ from d2caf_adapters.mavlink import MavlinkAdapter
 from d2caf_sitl.can_vehicle import CanVehicle
 from d2caf_sitl.ccl_vehicle import CclVehicle, CclVehicleNode, attach_ccl_vehicle
 from d2caf_sitl.channel import AcousticChannel
+from d2caf_sitl.faults import Fault, FaultyMedium
 from d2caf_sitl.kernel import Simulation, derive_seed
 from d2caf_sitl.mavlink_vehicle import MavlinkVehicle
 from d2caf_sitl.mcm import Contact, McmWorld, TrackSegment
@@ -165,15 +167,26 @@ class SquadSimulation:
         *,
         seed: int | None = None,
         options: SquadOptions = SquadOptions(),
-        medium: Callable[[AcousticChannel], Medium] | None = None,
+        faults: Sequence[Fault] | None = None,
     ) -> None:
-        """``medium`` wraps the acoustic channel (a fault injector); the hub then uses it."""
+        """``faults``: the fault plan (default: the scenario's ``faults``); faults of the medium
+        wrap the acoustic channel in a :class:`~d2caf_sitl.faults.FaultyMedium`, the others
+        (restart, kill, cut) are put on the kernel by :meth:`start`."""
         self.scenario = scenario
         self.seed = scenario.seed if seed is None else seed
         self.options = options
         self.sim = Simulation(self.seed)
         self.channel = AcousticChannel(scenario.channel, seed=derive_seed(self.seed, "channel"))
-        self.medium: Medium = self.channel if medium is None else medium(self.channel)
+        self.faults: tuple[Fault, ...] = tuple(scenario.faults if faults is None else faults)
+        medium_faults = [m for m in (f.medium_fault() for f in self.faults) if m is not None]
+        self.fault_medium: FaultyMedium | None = (
+            FaultyMedium(self.channel, medium_faults, seed=derive_seed(self.seed, "medium-faults"))
+            if medium_faults
+            else None
+        )
+        self.medium: Medium = self.fault_medium or self.channel
+        self.lost_with_instance: set[str] = set()
+        """Tasks that died with their creator before any other instance heard of them."""
         self.hub = MediumHub(self.medium, frame_bytes=self.channel.modem.frame_bytes)
         self.world: McmWorld = scenario.build_world(self.sim.rng("world"))
         self.sonar = scenario.make_sonar()
@@ -475,6 +488,56 @@ class SquadSimulation:
         sim.every(options.sensor_period_s, self._sense, label="sonar")
         sim.every(options.position_log_period_s, self._log_positions, label="positions")
         sim.schedule(0.0, self._start_mission, label="mission")
+        for fault in self.faults:
+            self._schedule_fault(fault)
+
+    def _schedule_fault(self, fault: Fault) -> None:
+        """Put an instance's or a command link's fault on the kernel (the medium's are in
+        :attr:`fault_medium` already)."""
+        sim = self.sim
+        if fault.medium_fault() is not None:
+            sim.schedule(fault.start_s, lambda: sim.log("fault", fault=str(fault)), label="fault")
+            return
+        name = fault.target
+        if fault.kind in ("restart", "kill"):
+
+            def kill() -> None:
+                self.lost_with_instance.update(self._known_only_to(name))
+                self.kill(name)
+
+            sim.schedule(fault.start_s, kill, label=f"kill:{name}")
+            if fault.end_s is not None:
+
+                def restart() -> None:
+                    app = self.restart(name)
+                    # back with its store: what it alone knew is not lost after all
+                    if app.tasks is not None:
+                        self.lost_with_instance.difference_update(
+                            key
+                            for key in list(self.lost_with_instance)
+                            if app.tasks.get(TaskId.parse(key)) is not None
+                        )
+
+                sim.schedule(fault.end_s, restart, label=f"restart:{name}")
+        elif fault.kind == "cut":
+            assert fault.end_s is not None
+            sim.schedule(fault.start_s, lambda: self.cut_command_link(name), label="cut")
+            sim.schedule(fault.end_s, lambda: self.cut_command_link(name, False), label="mend")
+        else:
+            raise UsageError(f"faults: unknown kind {fault.kind!r}")
+
+    def _known_only_to(self, name: str) -> list[str]:
+        """Tasks that instance ``name`` knows and no other live instance does (yet)."""
+        app = self.apps.get(name)
+        if app is None or app.tasks is None:
+            return []
+        others = [a for n, a in self.apps.items() if n != name]
+        return [
+            key
+            for key, record in self.tasks.items()
+            if app.tasks.get(record.task_id) is not None
+            and all(a.tasks is None or a.tasks.get(record.task_id) is None for a in others)
+        ]
 
     def _place(self, node: _Node) -> None:
         """Where the vehicle's modem is: the channel's ranges and delays follow the vehicle."""
@@ -787,6 +850,16 @@ class SquadSimulation:
             },
             "vehicles": vehicles,
             "log_digest": run.log_digest,
+            "faults": self._fault_report(),
+        }
+
+    def _fault_report(self) -> dict[str, Any]:
+        names = {v.node_id: v.name for v in self.scenario.vehicles}
+        return {
+            "plan": [fault.to_document(names) for fault in self.faults],
+            "medium": dict(sorted(self.fault_medium.stats.items())) if self.fault_medium else {},
+            "tasks_lost_with_instance": len(self.lost_with_instance),
+            "dead_at_end": sorted(self.dead),
         }
 
     def run(

@@ -56,6 +56,10 @@ def best_state(states: Sequence[str]) -> str:
     return max(states, key=lambda s: STATE_ORDER.index(s) if s in STATE_ORDER else -1)
 
 
+_DOWN_RETRY_S = 2.0
+"""An instance that did not answer is left alone this long (wall seconds)."""
+
+
 class WorldProcess:
     """The MCM world over RPC; :meth:`run` until SIGTERM (see the module documentation)."""
 
@@ -96,6 +100,7 @@ class WorldProcess:
         self._last_poll_s: float | None = None
         self._last_sense_s = -math.inf
         self._stopping = False
+        self._down_until: dict[str, float] = {}  # instance -> monotonic time to try it again
 
     def now_s(self) -> float:
         """Mission time since the squad started (the scaled clock every process shares)."""
@@ -105,11 +110,14 @@ class WorldProcess:
         self._stopping = True
 
     def _call(self, instance: str, method: str, params: Any = None) -> Any:
+        if time.monotonic() < self._down_until.get(instance, 0.0):
+            return None  # did not answer a moment ago: do not wait for it on every poll
         try:
             return self.clients[instance].call(method, params)
         except D2cafError as exc:  # an instance down (killed, restarting): try again later
             self.errors.append(f"{instance} {method}: {exc}")
             del self.errors[:-20]
+            self._down_until[instance] = time.monotonic() + _DOWN_RETRY_S
             # a DEALER that missed an answer is fine to reuse; a fresh one avoids stale replies
             self.clients[instance].close()
             self.clients[instance] = RpcClient(self.instances[instance]["rpc"], timeout_s=2.0)
@@ -117,13 +125,15 @@ class WorldProcess:
 
     def _inject(self, instance: str, kind: str, east_m: float, north_m: float, **extra: Any) -> str:
         params = {"task_type": kind, "east_m": east_m, "north_m": north_m, **extra}
-        for _ in range(10):
-            task = self._call(instance, "tasks.inject", params)
-            if task is not None:
-                task_id = str(task["id"]) if "id" in task else _task_key(task["task_id"])
-                return task_id
-            time.sleep(0.2)
-        raise D2cafError(f"{instance}: tasks.inject {kind} did not answer")
+        # the vehicle's own instance, as its sensor would; if it is down, the operator's
+        fallback = str(self.plan["mission_instance"])
+        for target in dict.fromkeys([instance, fallback]):
+            for _ in range(10):
+                task = self._call(target, "tasks.inject", params)
+                if task is not None:
+                    return str(task["id"]) if "id" in task else _task_key(task["task_id"])
+                time.sleep(0.2)
+        raise D2cafError(f"{instance} and {fallback}: tasks.inject {kind} did not answer")
 
     def _record(self, task_id: str, kind: str, contact: Contact | None) -> None:
         self.tasks[task_id] = {

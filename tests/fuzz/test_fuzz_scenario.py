@@ -12,10 +12,11 @@ from typing import Any
 import pytest
 import yaml
 from hypothesis import example, given
+from hypothesis import strategies as st
 
 from d2caf.errors import ConfigError
 from d2caf_codecs.conformance.fuzzing import budget, damaged_texts, mutated_documents, yaml_values
-from d2caf_sitl.scenario import Scenario, default_scenario_path, load_scenario
+from d2caf_sitl.scenario import Scenario, default_scenario_path, fault_from_text, load_scenario
 
 SCENARIOS = sorted(Path(str(default_scenario_path())).parent.glob("*.yaml"))
 
@@ -25,8 +26,21 @@ values = yaml_values(
 )
 
 
+PLAN = [  # a fault plan of every kind, so that mutations reach the faults section too
+    {"kind": "restart", "instance": "reacq-mavlink", "at_s": 700, "for_s": 240},
+    {"kind": "kill", "instance": "reacq-can", "at_s": 900},
+    {"kind": "partition", "group": ["survey-1", 5], "at_s": 400, "for_s": 300},
+    {"kind": "drop", "loss": 0.7, "at_s": 1000, "for_s": 200},
+    {"kind": "duplicate", "probability": 0.8, "delay_s": 12, "at_s": 300, "for_s": 900},
+    {"kind": "reorder", "probability": 0.5, "max_delay_s": 40, "at_s": 300, "for_s": 900},
+    {"kind": "cut", "vehicle": "reacq-mavlink", "at_s": 1300, "for_s": 200},
+]
+
+
 def example_documents() -> list[Any]:
-    return [yaml.safe_load(path.read_text(encoding="utf-8")) for path in SCENARIOS]
+    documents = [yaml.safe_load(path.read_text(encoding="utf-8")) for path in SCENARIOS]
+    soak = next(d for d in documents if d.get("name") == "soak")
+    return [*documents, {**soak, "faults": PLAN}]
 
 
 def load_only_config_error(source: Any) -> Scenario | None:
@@ -66,6 +80,22 @@ def test_the_shipped_scenarios_load() -> None:
 )
 def test_load_scenario_document_raises_only_config_error(document: Any) -> None:
     load_only_config_error(document)
+
+
+@budget(100)
+@given(
+    text=st.text(alphabet=st.sampled_from("kind=,[]{}:'\" drop0.5at_sfor-9e\\\x00é"), max_size=80)
+)
+@example(text="kind=drop,at_s=1e999,for_s=1")
+@example(text="kind=kill,instance=[[[[[[[[,at_s=1")
+def test_a_fault_from_the_command_line_raises_only_config_error(text: str) -> None:
+    scenario = load_scenario(example_documents()[-1])
+    try:
+        scenario.with_faults([fault_from_text(text, "--fault[0]")])
+    except ConfigError as exc:
+        assert str(exc).startswith("--fault[0]"), str(exc)
+    except Exception as exc:
+        raise AssertionError(f"--fault {text!r} raised {type(exc).__name__}: {exc}") from exc
 
 
 def scenario_texts() -> list[bytes]:

@@ -2,26 +2,37 @@
 
 The launcher lays out ``small_processes.yaml`` (two MAVLink vehicles with d2caf onboard, a
 gateway and a topside: four ``d2caf run`` instances on the squad's scaled clock, two MAVLink stub
-processes on UDP, the channel broker and the MCM world process) at 20 x real time. The tests are
+processes on UDP, the channel broker and the MCM world process) at 40 x real time. The tests are
 the operator: they inject tasks at the topside over JSON-RPC and read every instance's task list.
 
 Faults: an instance killed with SIGKILL mid-task and restarted resumes from its SQLite store and
 the task completes; a squad split in two at the broker does not hear the other half, and once
-healed every instance holds the same final state of every task.
+healed every instance holds the same final state of every task; an instance killed for good
+has its task taken over; frames dropped, duplicated and reordered at the broker lose nothing;
+a MAVLink link cut mid-task fails the task with a reason and the squad still does it. The last
+three are fault plans carried out by the launcher's :class:`FaultRunner` on mission time (as a
+scenario's ``faults`` are), and ``d2caf squad --fault`` runs a plan from the command line.
+In every one, every task injected ends done on every instance still alive: none is lost.
 """
 
 from __future__ import annotations
 
 import io
+import json
+import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import yaml
 
-from d2caf_sitl.launcher import Squad, layout_squad
+from d2caf.tasks import FailReason
+from d2caf_sitl.faults import Fault
+from d2caf_sitl.launcher import FaultRunner, Squad, layout_squad
 
 SCENARIO = Path(__file__).parents[2] / "sitl" / "d2caf_sitl" / "scenarios" / "small_processes.yaml"
-TIME_SCALE = 20.0
+TIME_SCALE = 40.0
 VEHICLES = ("reacq-a", "reacq-b")
 
 
@@ -57,15 +68,6 @@ def _worker(squad: Squad, task_id: str) -> str | None:
 def _done_by_a_vehicle(squad: Squad, task_id: str) -> bool:
     states = squad.task_states(task_id)
     return any(states[v] == "done" for v in VEHICLES)
-
-
-def test_a_task_injected_at_the_topside_is_done_by_a_vehicle(squad: Squad) -> None:
-    assert len(squad.procs) == 8 and not squad.dead  # broker, 4 instances, 2 stubs, world
-    task_id = _inject(squad, 150.0, 80.0)
-    squad.wait_for(lambda: _done_by_a_vehicle(squad, task_id), 45, f"{task_id} done")
-    # the outcome spreads back to the topside over the acoustic channel
-    squad.wait_for(lambda: squad.task_states(task_id)["topside"] == "done", 20, "topside heard")
-    assert not squad.dead, squad.dead
 
 
 def test_sigkill_mid_task_then_restart_resumes_from_the_store(squad: Squad) -> None:
@@ -106,3 +108,131 @@ def test_partition_at_the_broker_then_heal_converges(squad: Squad) -> None:
         return set(states.values()) == {"done"}
 
     squad.wait_for(converged, 30, "every instance holds done")
+
+
+def _every_live_instance_holds_done(squad: Squad, task_ids: list[str]) -> bool:
+    alive = [n for n in squad.instances() if n not in squad.dead]
+    return all(
+        all(squad.task_states(task_id)[name] == "done" for name in alive) for task_id in task_ids
+    )
+
+
+def _plan(squad: Squad, *faults: Fault) -> FaultRunner:
+    """Faults from now on (mission time), carried out by the squad's checks as it waits."""
+    runner = FaultRunner(squad, faults)
+    squad.fault_runner = runner
+    return runner
+
+
+def _phases(squad: Squad, vehicle: str, seen: set[tuple[str | None, str]]) -> None:
+    status = squad.rpc(vehicle, "instance.status", timeout_s=0.5)
+    for agent in (status or {}).get("agents", []):
+        seen.add((agent["task_id"], agent["phase"]))
+
+
+def test_killed_for_good_mid_task_the_task_is_taken_over(squad: Squad) -> None:
+    tasks = [_inject(squad, 160.0, 90.0), _inject(squad, 60.0, 200.0)]
+    running: dict[str, str] = {}
+
+    def someone_works() -> bool:
+        for task_id in tasks:
+            worker = _worker(squad, task_id)
+            if worker is not None:
+                running[worker] = task_id
+        return bool(running)
+
+    squad.wait_for(someone_works, 30, "a vehicle running a task")
+    victim, orphan = next(iter(running.items()))
+    runner = _plan(squad, Fault("kill", squad.mission_s(), None, victim))
+    squad.check()
+    assert runner.done and squad.procs[victim].returncode == -9
+    survivor = next(v for v in VEHICLES if v != victim)
+    worked: set[tuple[str | None, str]] = set()
+
+    def taken_over() -> bool:
+        _phases(squad, survivor, worked)
+        return (orphan, "done") in worked
+
+    # the victim's claim times out at its teammates, then the survivor does its task too
+    squad.wait_for(taken_over, 90, f"{survivor} does {orphan} of {victim}")
+    squad.wait_for(lambda: _every_live_instance_holds_done(squad, tasks), 60, "all done")
+    assert set(squad.dead) == {victim}
+
+
+def test_dropped_duplicated_and_reordered_frames_lose_no_task(squad: Squad) -> None:
+    now_s = squad.mission_s()
+    _plan(
+        squad,
+        Fault("drop", now_s, now_s + 900.0, probability=0.3),
+        Fault("duplicate", now_s, now_s + 900.0, probability=0.5, delay_s=10.0),
+        Fault("reorder", now_s, now_s + 900.0, probability=0.5, delay_s=30.0),
+    )
+    squad.check()
+    state = squad.broker({"stats": True})
+    assert (state["drop"], state["duplicate"], state["reorder"]) == (0.3, 0.5, 0.5)
+    tasks = [_inject(squad, 150.0, 80.0), _inject(squad, 40.0, 220.0), _inject(squad, 250.0, 30.0)]
+    # injected at the topside, done by the vehicles, and the outcomes heard back at the topside
+    squad.wait_for(lambda: _every_live_instance_holds_done(squad, tasks), 90, "all done")
+    assert len(squad.procs) == 8  # broker, 4 instances, 2 stubs, world
+    faults = squad.broker({"stats": True})["faults"]
+    assert faults["dropped"] > 0 and faults["duplicated"] > 0 and faults["reordered"] > 0, faults
+    assert not squad.dead
+
+
+def test_a_cut_mavlink_link_fails_the_task_with_a_reason_and_it_is_still_done(
+    squad: Squad,
+) -> None:
+    task_id = _inject(squad, 220.0, 150.0)
+    found: list[str] = []
+
+    def someone_works_it() -> bool:
+        worker = _worker(squad, task_id)
+        if worker is not None:
+            found.append(worker)
+        return worker is not None
+
+    squad.wait_for(someone_works_it, 30, f"a vehicle running {task_id}")
+    victim = found[-1]
+    now_s = squad.mission_s()
+    runner = _plan(squad, Fault("cut", now_s, now_s + 400.0, victim))
+    seen: set[tuple[str | None, str]] = set()
+
+    def failed_there() -> bool:
+        _phases(squad, victim, seen)
+        return (task_id, "failed") in seen
+
+    # the adapter hears no heartbeat for its link timeout: the task fails with a reason
+    squad.wait_for(failed_there, 40, f"{victim} fails {task_id}")
+    history = squad.rpc(victim, "world.history", {"subject": f"task:{task_id}"}) or []
+    failures = [e["data"] for e in history if e["data"]["state"] == "failed"]
+    assert failures and failures[0]["reason"] == FailReason.UNREACHABLE, history
+    log = (squad.log_dir / f"stub-{victim}.log").read_text(encoding="utf-8")
+    assert "link cut" in log
+    squad.wait_for(lambda: _every_live_instance_holds_done(squad, [task_id]), 90, "done")
+    squad.wait_for(lambda: runner.done, 30, "the link mended")
+    assert "link mended" in (squad.log_dir / f"stub-{victim}.log").read_text(encoding="utf-8")
+    assert not squad.dead
+
+
+def test_d2caf_squad_runs_the_fault_plan_of_the_scenario_and_of_the_command_line(
+    tmp_path: Path,
+) -> None:
+    doc = yaml.safe_load(SCENARIO.read_text(encoding="utf-8"))
+    doc["faults"] = [{"kind": "drop", "loss": 1.0, "at_s": 300, "for_s": 120}]
+    scenario = tmp_path / "faulty.yaml"
+    scenario.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
+    report_path = tmp_path / "report.json"
+    command = [sys.executable, "-m", "d2caf", "squad", str(scenario), "--time-scale", "40"]
+    command += ["--duration", "600", "--report", str(report_path), "--workdir", str(tmp_path)]
+    command += ["--fault", "kind=reorder,probability=1,max_delay_s=20,at_s=420,for_s=120"]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    report = json.loads(report_path.read_text(encoding="utf-8"))
+    faults = report["faults"]
+    assert [f["kind"] for f in faults["plan"]] == ["drop", "reorder"]
+    applied = [(a["fault"].split(" ")[0], a["planned_s"]) for a in faults["applied"]]
+    assert applied == [("drop", 300.0), ("end", 420.0), ("reorder", 420.0), ("end", 540.0)]
+    assert all(a["mission_s"] >= a["planned_s"] for a in faults["applied"])
+    assert faults["medium"]["dropped"] > 0 and faults["medium"]["reordered"] > 0
+    assert "[faults] drop" in done.stdout
+    assert report["processes"]["count"] == 8 and not report["processes"]["dead"]
