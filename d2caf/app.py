@@ -508,6 +508,13 @@ def _stream(
 ) -> DataStream:
     codec_set = registry.find_set(stream.message_set)
     frame_config = FrameConfig(**stream.frame)
+    link_bytes = getattr(transport, "frame_bytes", None)
+    if isinstance(link_bytes, int) and frame_config.frame_bytes > link_bytes:
+        # every frame longer than the link takes would be refused at each send, for ever
+        raise ConfigError(
+            f"streams.{stream.name}.frame.frame_bytes: {frame_config.frame_bytes} is more than "
+            f"its transport carries ({link_bytes}); lower it or set the transport's frame_bytes"
+        )
     first = int(world.meta_get(_counter_key(stream.name), 0))
     frames = _CountingFrames(
         world, stream.name, codec_set, frame_config, local_id=local_id, first_counter=first

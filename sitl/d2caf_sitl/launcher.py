@@ -218,6 +218,7 @@ def layout_squad(
             "kind": "broker",
             "endpoint": layout.broker,
             "position": where,
+            "frame_bytes": frame_bytes,  # the modem's, as the frame layer's (the broker's too)
         }
         document["rpc"] = {"bind": rpc, "allow_unauthenticated_writes": True}
         config = work / f"{name}.yaml"

@@ -6,8 +6,11 @@ import copy
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 from d2caf.app import Application
 from d2caf.config import parse_config
+from d2caf.errors import ConfigError
 from d2caf.tasks import TaskState
 from d2caf.transport import IdealMedium, MediumHub
 from d2caf.world import SQLiteStore
@@ -117,3 +120,15 @@ def test_a_restarted_instance_resumes_from_its_store(tmp_path: Path) -> None:
     apps[1].close()
     with SQLiteStore(tmp_path / "node-2.sqlite") as store:
         assert store.last_seq() == heard_before
+
+
+def test_a_frame_longer_than_the_transport_carries_is_refused_at_build() -> None:
+    # found by d2caf squad: 64-byte frames on a 32-byte broker link were refused at every send
+    document = copy.deepcopy(CONFIG)
+    document["streams"]["acoustic"]["frame"]["frame_bytes"] = 64
+    config = parse_config(document, "long-frames.yaml")
+    with pytest.raises(ConfigError, match=r"streams\.acoustic\.frame\.frame_bytes: 64 is more"):
+        Application.build(config, transports={"acoustic": MediumHub(IdealMedium()).transport(1)})
+    wide = MediumHub(IdealMedium(), frame_bytes=64)
+    app = Application.build(config, transports={"acoustic": wide.transport(1)})
+    app.close(0.0)
