@@ -61,6 +61,7 @@ from dataclasses import dataclass
 from typing import Any, Literal, TypeGuard
 
 from d2caf.errors import ConfigError, UsageError
+from d2caf.numbers import is_finite
 
 __all__ = ["MAX_SQUAD_SIZE", "Coalition", "CoalitionState", "Transition", "TransitionCause"]
 
@@ -96,7 +97,7 @@ class Transition:
 
 
 def _is_real(value: object) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    return not isinstance(value, bool) and is_finite(value)
 
 
 def _is_int(value: object) -> TypeGuard[int]:

@@ -24,12 +24,12 @@ the same plan geometry as the adapters (:func:`d2caf.allocation.base.teammate_pr
 from __future__ import annotations
 
 import enum
-import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal, TypeGuard
 
 from d2caf.errors import ConfigError, UsageError
+from d2caf.numbers import is_finite
 
 __all__ = [
     "ChangeCause",
@@ -71,7 +71,7 @@ class Liveness(enum.StrEnum):
 
 
 def _is_real(value: object) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    return not isinstance(value, bool) and is_finite(value)
 
 
 def _is_id(value: object) -> TypeGuard[int]:

@@ -34,7 +34,6 @@ No agent means topside mode: the instance listens, relays and serves the operato
 
 from __future__ import annotations
 
-import math
 import os
 import reprlib
 from collections.abc import Mapping, Sequence
@@ -43,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from d2caf.errors import ConfigError, PluginError
+from d2caf.numbers import is_finite
 from d2caf.plugins import PluginRegistry
 from d2caf.plugins import registry as default_plugins
 from d2caf.yamlfile import read_yaml
@@ -280,7 +280,7 @@ class _Checker:
         if key not in doc:
             return default
         value = doc[key]
-        if not isinstance(value, int | float) or isinstance(value, bool) or not _finite(value):
+        if not isinstance(value, int | float) or isinstance(value, bool) or not is_finite(value):
             self.fail(where, f"expected a number, got {_show(value)}")
             return default
         if positive and value <= 0:
@@ -325,13 +325,6 @@ class _Checker:
             return None
         self.plugin_key(group, kind, f"{path}.kind")
         return PluginRef(kind, {k: v for k, v in doc.items() if k != "kind"})
-
-
-def _finite(value: float) -> bool:
-    try:
-        return math.isfinite(value)
-    except OverflowError:  # an integer too large for a float (YAML integers have no bound)
-        return False
 
 
 # Bounded: YAML aliases make a few lines a structure of billions of items (its repr never ends).

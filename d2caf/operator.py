@@ -14,12 +14,12 @@ instance has no tasks at all).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from typing import Any
 
 from d2caf.app import Application
 from d2caf.errors import CodecError, ConfigError, PluginError, UsageError
+from d2caf.numbers import is_finite
 from d2caf.tasks import TASK_KEY, TASK_UPDATE_KEY, Area, Task, TaskDictionary, TaskId, TaskState
 from d2caf.world import Event
 
@@ -54,13 +54,8 @@ def event_dict(seq: int, event: Event) -> dict[str, Any]:
 
 
 def _number(name: str, value: object) -> float:
-    if isinstance(value, int | float) and not isinstance(value, bool):
-        try:
-            number = float(value)
-        except OverflowError:  # an integer too large for a float (JSON integers have no bound)
-            number = math.inf
-        if math.isfinite(number):
-            return number
+    if not isinstance(value, bool) and is_finite(value):  # JSON integers have no bound
+        return float(value)
     raise UsageError(f"{name}: expected a finite number, got {value!r:.60}")
 
 

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 from d2caf.adapter import Prediction
 from d2caf.errors import UsageError
+from d2caf.numbers import is_finite
 from d2caf.tasks import Area, Task
 
 __all__ = [
@@ -87,7 +88,7 @@ class PerformanceModel:
 
 
 def _check(value: float, name: str, *, positive: bool = False) -> None:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+    if isinstance(value, bool) or not is_finite(value):
         raise UsageError(f"{name}: {value!r} is not a finite number")
     if value < 0 or (positive and value == 0):
         raise UsageError(f"{name}: {value!r} must be {'positive' if positive else '>= 0'}")

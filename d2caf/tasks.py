@@ -61,6 +61,7 @@ from enum import IntEnum, StrEnum
 from typing import Any
 
 from d2caf.errors import DecodeError, PluginError, UsageError
+from d2caf.numbers import is_finite
 
 __all__ = [
     "MAX_CREATOR",
@@ -152,7 +153,7 @@ class TaskId:
         """From the ``d2caf.TaskId`` form; a malformed one raises ``DecodeError``."""
         try:
             return cls(int(message["creator"]), int(message["sequence"]))
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError, OverflowError) as exc:  # int(inf) overflows
             raise DecodeError(f"task_id: {exc}") from exc
 
 
@@ -287,7 +288,7 @@ class Area:
     def __post_init__(self) -> None:
         for name in ("width_m", "length_m", "orientation_deg"):
             value = getattr(self, name)
-            if not isinstance(value, int | float) or not math.isfinite(value):
+            if not is_finite(value):
                 raise UsageError(f"area {name}: {value!r} is not a finite number")
         if self.width_m < 0 or self.length_m < 0:
             raise UsageError(f"area {self.width_m} x {self.length_m} m has a negative side")
@@ -383,7 +384,8 @@ class Task:
                 reason=_optional_int(data.get("reason")),
                 pending=bool(data.get("pending", False)),
             )
-        except (KeyError, TypeError, ValueError) as exc:  # UsageError is a ValueError
+        # UsageError is a ValueError; int(inf) and float(10**400) overflow
+        except (KeyError, TypeError, ValueError, OverflowError) as exc:
             raise DecodeError(f"task {data.get('id', '?')}: not a stored task: {exc!r}") from exc
 
 
@@ -632,7 +634,8 @@ class TaskDictionary:
                 parameter=parameter,
                 updated_s=now_s,
             )
-        except (KeyError, TypeError, ValueError) as exc:  # UsageError is a ValueError
+        # UsageError is a ValueError; int(inf) and float(10**400) overflow
+        except (KeyError, TypeError, ValueError, OverflowError) as exc:
             raise DecodeError(f"{where}: {exc}") from exc
         problem = self.check_definition(task.task_type, task.area, task.parameter)
         if problem:
@@ -661,8 +664,11 @@ def _optional_int(value: Any) -> int | None:
 
 
 def _finite(value: Any) -> float:
-    number = float(value) + 0.0  # -0.0 becomes 0.0: equal values, one representation
-    if not math.isfinite(number):
+    try:
+        number = float(value) + 0.0  # -0.0 becomes 0.0: equal values, one representation
+    except OverflowError:  # an int beyond float range (JSON integers have no bound)
+        raise ValueError(f"{value!r} is not finite") from None
+    if not is_finite(number):
         raise ValueError(f"{value!r} is not finite")
     return number
 
@@ -1190,7 +1196,7 @@ def _progress(task_id: TaskId, progress_pct: float) -> float:
 
 
 def _remaining(task_id: TaskId, remaining_s: float) -> float:
-    if not (isinstance(remaining_s, int | float) and 0.0 <= remaining_s < math.inf):
+    if not (is_finite(remaining_s) and remaining_s >= 0.0):
         raise UsageError(f"task {task_id}: remaining time {remaining_s!r} s is not >= 0")
     return float(remaining_s) + 0.0
 
@@ -1221,7 +1227,7 @@ def _status_from_message(message: Mapping[str, Any]) -> tuple[TaskId, _Status]:
         remaining = None if remaining is None else _finite(remaining)
         reason = message.get("reason")  # not in d2caf.TaskUpdate yet; read if a spec adds it
         reason = None if reason is None else int(reason)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:  # int(inf) overflows
         raise DecodeError(f"{where}: {exc}") from exc
     if not 0 <= vehicle <= _MAX_VEHICLE:
         raise DecodeError(f"{where}: vehicle {vehicle} is not in 0..{_MAX_VEHICLE}")

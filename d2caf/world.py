@@ -53,6 +53,7 @@ from types import MappingProxyType, TracebackType
 from typing import Any, Protocol, Self
 
 from d2caf.errors import ConfigError, D2cafError, StoreError, UsageError
+from d2caf.numbers import is_finite
 
 __all__ = [
     "COLLABORATOR",
@@ -105,11 +106,7 @@ class Event:
 
     def __post_init__(self) -> None:
         time_s = self.time_s
-        if (
-            isinstance(time_s, bool)
-            or not isinstance(time_s, int | float)
-            or not math.isfinite(time_s)
-        ):
+        if isinstance(time_s, bool) or not is_finite(time_s):
             raise UsageError(
                 f"event {self.subject!r}: time_s must be a finite number, not {time_s!r}"
             )
@@ -230,7 +227,11 @@ def _decode(row: _Row) -> Event:
 
 def _check_time(name: str, value: float | None) -> None:
     if value is not None and (
-        isinstance(value, bool) or not isinstance(value, int | float) or math.isnan(value)
+        isinstance(value, bool)
+        or not isinstance(value, int | float)
+        # ±inf bounds a query; an int beyond float range fits no store (and float() overflows)
+        or (isinstance(value, float) and math.isnan(value))
+        or (isinstance(value, int) and not is_finite(value))
     ):
         raise UsageError(f"{name} must be a number of seconds, not {value!r}")
 
@@ -679,7 +680,12 @@ def _where(
 
 
 def _duration(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not value >= 0:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, int | float)
+        or not value >= 0
+        or (isinstance(value, int) and not is_finite(value))  # inf is allowed, 10**400 not
+    ):
         raise ConfigError(f"{name}: {value!r} is not a duration >= 0 s")
     return float(value)
 

@@ -44,6 +44,7 @@ import cantools
 
 from d2caf.adapter import Poll, Prediction, TaskProgress, VehicleAdapter, VehicleStatus
 from d2caf.errors import AdapterError, ConfigError, UsageError
+from d2caf.numbers import is_finite
 from d2caf.plans import (
     PerformanceModel,
     PlanParams,
@@ -424,7 +425,7 @@ class CanAdapter(VehicleAdapter):
             ("min_energy_pct", min_energy_pct),
             ("ack_timeout_s", ack_timeout_s),
         ):
-            if not math.isfinite(value) or value < 0 or (key.endswith("_s") and value == 0):
+            if not is_finite(value) or value < 0 or (key.endswith("_s") and value == 0):
                 raise ConfigError(f"{key}: {value!r} is not a valid value")
         if max_retries < 0:
             raise ConfigError(f"max_retries: {max_retries!r} is negative")
@@ -874,7 +875,7 @@ def _number(params: Mapping[str, Any], key: str) -> float | None:
     value = params.get(key)
     if value is None:
         return None
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+    if isinstance(value, bool) or not is_finite(value):
         raise ConfigError(f"{key}: expected a number, got {value!r}")
     return float(value)
 

@@ -58,6 +58,7 @@ from d2caf.errors import (
     UsageError,
 )
 from d2caf.geo import latlon_to_local, local_to_latlon
+from d2caf.numbers import is_finite
 from d2caf.plans import PerformanceModel, PlanParams, Waypoint, plan_task, predict_plan, survey_legs
 from d2caf.tasks import Area, FailReason, Task
 from d2caf.transport import Received, Transport
@@ -793,7 +794,7 @@ def _dataclass_param(kind: Any, value: Any, where: str) -> Any:
 
 
 def _is_number(value: Any) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    return not isinstance(value, bool) and is_finite(value)
 
 
 def _finite(value: Any, name: str) -> None:

@@ -43,6 +43,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from d2caf.adapter import Poll, Prediction, VehicleAdapter, VehicleStatus
 from d2caf.errors import AdapterError, ConfigError, UsageError
 from d2caf.geo import latlon_to_local, local_to_latlon
+from d2caf.numbers import is_finite
 from d2caf.plans import PerformanceModel, PlanParams, Waypoint, plan_task, predict_plan
 from d2caf.tasks import FailReason, Task
 from d2caf_adapters.links import ByteLink, MavutilLink
@@ -959,9 +960,9 @@ class _Params:
             raise ConfigError(f"adapter.{key}: missing")
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"adapter.{key}: expected a number, got {value!r}")
-        value = float(value)
-        if not math.isfinite(value):
+        if not is_finite(value):  # before float(): an int beyond float range overflows
             raise ConfigError(f"adapter.{key}: {value!r} is not finite")
+        value = float(value)
         if positive and value <= 0:
             raise ConfigError(f"adapter.{key}: {value!r} must be positive")
         if (low is not None and value < low) or (high is not None and value > high):

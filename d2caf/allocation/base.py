@@ -28,6 +28,7 @@ from d2caf.adapter import Prediction, TaskPhase, TaskProgress
 from d2caf.allocation.trace import MotivationTrace
 from d2caf.collaborators import Collaborator
 from d2caf.errors import ConfigError, UsageError
+from d2caf.numbers import is_finite
 from d2caf.plans import PerformanceModel, PlanParams, predict_task
 from d2caf.tasks import Task, TaskDictionary, TaskId, TaskManager, TaskState, Transition
 
@@ -216,7 +217,7 @@ class AllocationView:
     estimate: Estimator | None = None
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.announcement_period_s) and self.announcement_period_s > 0):
+        if not (is_finite(self.announcement_period_s) and self.announcement_period_s > 0):
             raise UsageError(
                 f"announcement_period_s must be > 0 seconds, got {self.announcement_period_s!r}"
             )
@@ -342,7 +343,7 @@ class _ParamCheck:
         where = f"{self.prefix}.{key}"
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{where}: expected a number, got {value!r}")
-        if not math.isfinite(value):
+        if not is_finite(value):
             raise ConfigError(f"{where}: must be finite, got {value!r}")
         if positive and value <= 0:
             raise ConfigError(f"{where}: must be > 0, got {value!r}")

@@ -35,6 +35,7 @@ from types import MappingProxyType
 from typing import Any, Literal
 
 from d2caf.errors import ConfigError, UsageError
+from d2caf.numbers import is_finite
 
 __all__ = [
     "BROADCAST",
@@ -82,13 +83,6 @@ class Reason(enum.StrEnum):
     """It fits an empty frame but not in the bits the chosen, higher-scoring messages left."""
 
 
-def _finite(value: float) -> bool:
-    try:
-        return math.isfinite(value)
-    except OverflowError:  # an integer too large for a float (YAML integers have no bound)
-        return False
-
-
 def _is_real(value: object) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
 
@@ -116,7 +110,7 @@ class QueuePolicy:
     def __post_init__(self) -> None:
         for name in ("priority", "ttl_s", "resend_after_s"):
             value = getattr(self, name)
-            if not _is_real(value) or not _finite(value) or value <= 0:
+            if not _is_real(value) or not is_finite(value) or value <= 0:
                 raise ConfigError(f"{name}: must be a finite number > 0, got {value!r}")
         if not isinstance(self.max_queued, int) or isinstance(self.max_queued, bool):
             raise ConfigError(f"max_queued: must be an integer >= 1, got {self.max_queued!r}")
@@ -250,7 +244,7 @@ class _Entry:
 
 
 def _check_time(now_s: float) -> None:
-    if not _is_real(now_s) or not math.isfinite(now_s):
+    if not _is_real(now_s) or not is_finite(now_s):
         raise UsageError(f"now_s must be a finite number of seconds, got {now_s!r}")
 
 

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import enum
-import math
 import os
 import signal
 import sys
@@ -40,6 +39,7 @@ import can
 import cantools
 
 from d2caf.errors import ConfigError
+from d2caf.numbers import is_finite
 from d2caf_sitl.vehicle import Goal, Vehicle, VehicleSpec, VehicleState
 from d2caf_specs import spec_path
 
@@ -77,7 +77,7 @@ class _Stream:
     """One cyclic status message: its period and when it is next due."""
 
     def __init__(self, name: str, period_s: float) -> None:
-        if not math.isfinite(period_s) or period_s <= 0:
+        if not is_finite(period_s) or period_s <= 0:
             raise ConfigError(f"{name}: period {period_s!r} s is not a positive duration")
         self.name = name
         self.period_s = period_s
@@ -95,7 +95,7 @@ class _Stream:
 
 def _rate_period(name: str, rate_hz: float | None, cycle_time_ms: int | None) -> float:
     if rate_hz is not None:
-        if not math.isfinite(rate_hz) or rate_hz <= 0:
+        if not is_finite(rate_hz) or rate_hz <= 0:
             raise ConfigError(f"{name}: rate {rate_hz!r} Hz is not a positive number")
         return 1.0 / rate_hz
     if not cycle_time_ms:
@@ -172,7 +172,7 @@ class CanVehicle:
         return self._cmd_seq
 
     def _advance(self, now_s: float) -> None:
-        if not math.isfinite(now_s):
+        if not is_finite(now_s):
             raise ConfigError(f"now_s: {now_s!r} is not a time")
         if self._last_s is None:
             self._start_s = self._last_s = now_s
@@ -265,7 +265,7 @@ class CanVehicle:
         clamped: dict[str, float] = {}
         for sig in message.signals:
             value = values.get(sig.name, 0.0)
-            if not math.isfinite(value):
+            if not is_finite(value):
                 value = 0.0
             if sig.minimum is not None:
                 value = max(float(sig.minimum), value)
@@ -359,7 +359,7 @@ class CanVehicle:
         ``time_scale``: clock seconds per wall-clock second (a clock running faster than the
         wall clock waits for frames that much shorter). While ``link_cut()`` is true, frames
         received are discarded and none are sent; the vehicle still ticks (it flies on)."""
-        if not math.isfinite(time_scale) or time_scale <= 0:
+        if not is_finite(time_scale) or time_scale <= 0:
             raise ConfigError(f"time_scale: {time_scale!r} is not a positive number")
         bus = self._require_bus()
 
@@ -457,7 +457,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         print(f"can_vehicle: serving {args.interface}:{args.channel}", flush=True)
         scale = args.time_scale
-        if not math.isfinite(scale) or scale <= 0:
+        if not is_finite(scale) or scale <= 0:
             raise ConfigError(f"--time-scale: {scale!r} is not a positive number")
         origin = time.monotonic()
         stub.run(

@@ -59,6 +59,7 @@ from typing import Any
 
 from d2caf.errors import D2cafError, UsageError
 from d2caf.geo import latlon_to_local, local_to_latlon
+from d2caf.numbers import is_finite
 from d2caf.transport import MediumHub, Transport
 from d2caf_codecs.ccl import ccl_message_set
 from d2caf_sitl.channel import AcousticChannel
@@ -102,9 +103,9 @@ class CclVehicle:
             ("rpm_per_mps", rpm_per_mps),
             ("max_step_s", max_step_s),
         ):
-            if not math.isfinite(value) or value <= 0:
+            if not is_finite(value) or value <= 0:
                 raise UsageError(f"{name}: {value!r} is not a positive number")
-        if not -90.0 <= datum_lat_deg <= 90.0 or not math.isfinite(datum_lon_deg):
+        if not -90.0 <= datum_lat_deg <= 90.0 or not is_finite(datum_lon_deg):
             raise UsageError(f"datum: ({datum_lat_deg!r}, {datum_lon_deg!r}) is not a position")
         self.node_id = node_id
         self.vehicle = vehicle
@@ -366,7 +367,7 @@ class CclVehicle:
 
     def tick(self, now_s: float) -> list[bytes]:
         """Fly until ``now_s`` and return the frames due (at most one ``MDAT_STATE``)."""
-        if not math.isfinite(now_s):
+        if not is_finite(now_s):
             raise UsageError(f"now_s: {now_s!r} is not a finite time")
         last = self._last_s
         if last is not None and now_s < last:

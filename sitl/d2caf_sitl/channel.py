@@ -49,6 +49,7 @@ from dataclasses import dataclass, field, fields
 from typing import Any, Literal
 
 from d2caf.errors import ConfigError, TransportError
+from d2caf.numbers import is_finite
 from d2caf.transport import Delivery
 
 __all__ = [
@@ -80,13 +81,9 @@ LOSS_CAUSES: tuple[LossCause, ...] = (
 """Every cause of loss, in the order of precedence used to attribute a lost frame."""
 
 
-def _finite(value: float) -> bool:
-    if not isinstance(value, int | float) or isinstance(value, bool):
-        return False
-    try:
-        return math.isfinite(value)
-    except OverflowError:  # an integer too large for a float (YAML integers have no bound)
-        return False
+def _finite(value: object) -> bool:
+    # a bool is no number in a channel file (``true`` for a probability is a typo)
+    return not isinstance(value, bool) and is_finite(value)
 
 
 def _require(condition: bool, name: str, message: str) -> None:

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from d2caf.errors import UsageError
+from d2caf.numbers import is_finite
 from d2caf.transport import Delivery, Medium
 
 __all__ = [
@@ -49,7 +50,7 @@ class _Window:
     end_s: float
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.start_s) and math.isfinite(self.end_s)):
+        if not (is_finite(self.start_s) and is_finite(self.end_s)):
             raise UsageError(f"{type(self).__name__}: start_s and end_s must be finite")
         if self.end_s <= self.start_s:
             raise UsageError(
@@ -62,7 +63,7 @@ class _Window:
 
 
 def _check_probability(value: float, name: str) -> None:
-    if not (math.isfinite(value) and 0.0 <= value <= 1.0):
+    if not (is_finite(value) and 0.0 <= value <= 1.0):
         raise UsageError(f"{name}: {value!r} is not a probability in [0, 1]")
 
 
@@ -102,7 +103,7 @@ class Duplicate(_Window):
     def __post_init__(self) -> None:
         super().__post_init__()
         _check_probability(self.probability, "Duplicate.probability")
-        if not (math.isfinite(self.delay_s) and self.delay_s > 0):
+        if not (is_finite(self.delay_s) and self.delay_s > 0):
             raise UsageError(f"Duplicate.delay_s: {self.delay_s!r} is not a positive time")
 
 
@@ -116,7 +117,7 @@ class Reorder(_Window):
     def __post_init__(self) -> None:
         super().__post_init__()
         _check_probability(self.probability, "Reorder.probability")
-        if not (math.isfinite(self.max_delay_s) and self.max_delay_s > 0):
+        if not (is_finite(self.max_delay_s) and self.max_delay_s > 0):
             raise UsageError(f"Reorder.max_delay_s: {self.max_delay_s!r} is not a positive time")
 
 

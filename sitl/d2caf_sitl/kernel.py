@@ -25,6 +25,7 @@ from types import MappingProxyType
 from typing import Any
 
 from d2caf.errors import UsageError
+from d2caf.numbers import is_finite
 
 __all__ = ["EventHandle", "LogRecord", "Simulation", "derive_seed"]
 
@@ -71,7 +72,7 @@ _Entry = tuple[float, int, EventHandle, Callable[[], object], int]
 
 
 def _check_time(value: float, name: str) -> None:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+    if isinstance(value, bool) or not is_finite(value):
         raise UsageError(f"{name}: {value!r} is not a finite number")
 
 

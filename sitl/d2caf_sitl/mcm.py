@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from d2caf.errors import ConfigError, UsageError
+from d2caf.numbers import is_finite
 
 __all__ = [
     "Area",
@@ -46,17 +47,10 @@ ObjectKind = Literal["mine", "clutter"]
 OBJECT_KINDS: tuple[ObjectKind, ...] = ("mine", "clutter")
 
 
-def _finite(value: float) -> bool:
-    try:
-        return math.isfinite(value)
-    except OverflowError:  # an integer too large for a float (YAML integers have no bound)
-        return False
-
-
 def _number(
     value: object, name: str, *, positive: bool = False, minimum: float | None = None
 ) -> None:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not _finite(value):
+    if isinstance(value, bool) or not is_finite(value):
         raise ConfigError(f"{name}: {value!r} is not a number")
     if positive and value <= 0:
         raise ConfigError(f"{name}: {value!r} is not positive")

@@ -65,6 +65,7 @@ from typing import Any, Literal
 
 from d2caf.errors import ConfigError
 from d2caf.mcm import MCM_TASKS
+from d2caf.numbers import is_finite
 from d2caf.yamlfile import parse_yaml
 from d2caf_sitl.channel import ChannelConfig, channel_config_from_mapping
 from d2caf_sitl.faults import FAULT_KINDS, Fault
@@ -238,17 +239,10 @@ def _keys(
             raise ConfigError(f"{prefix}{key}: required key is missing")
 
 
-def _finite(value: float) -> bool:
-    try:
-        return math.isfinite(value)
-    except OverflowError:  # an integer too large for a float (YAML integers have no bound)
-        return False
-
-
 def _num(
     value: object, path: str, *, minimum: float | None = None, positive: bool = False
 ) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not _finite(value):
+    if isinstance(value, bool) or not is_finite(value):
         raise ConfigError(f"{path}: must be a number, got {_show(value)}")
     if positive and value <= 0:
         raise ConfigError(f"{path}: must be positive, got {value!r}")

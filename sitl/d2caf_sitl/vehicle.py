@@ -34,6 +34,7 @@ import random
 from dataclasses import dataclass, replace
 
 from d2caf.errors import ConfigError
+from d2caf.numbers import is_finite
 
 __all__ = ["GPS_FIX_DEPTH_M", "Goal", "Vehicle", "VehicleSpec", "VehicleState"]
 
@@ -72,20 +73,22 @@ class VehicleSpec:
             "arrival_radius_m",
         ):
             value = getattr(self, name)
-            if not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
+            if not is_finite(value) or value <= 0:
                 raise ConfigError(f"{name}: {value!r} is not a positive number")
         if self.cruise_speed_mps > self.max_speed_mps:
             raise ConfigError(f"cruise_speed_mps: {self.cruise_speed_mps} is above max_speed_mps")
         for name in ("hotel_w", "propulsion_w"):
-            if getattr(self, name) < 0:
-                raise ConfigError(f"{name}: {getattr(self, name)} is negative")
+            value = getattr(self, name)
+            if not is_finite(value):  # 10**400 W would overflow power_w() mid-run
+                raise ConfigError(f"{name}: {value!r} is not a finite number")
+            if value < 0:
+                raise ConfigError(f"{name}: {value} is negative")
+        for name in ("current_east_mps", "current_north_mps"):
+            value = getattr(self, name)
+            if not is_finite(value):  # it moves the vehicle every step
+                raise ConfigError(f"{name}: {value!r} is not a finite number")
         drift = self.nav_drift_pct
-        if (
-            isinstance(drift, bool)
-            or not isinstance(drift, int | float)
-            or not math.isfinite(drift)
-            or not 0 <= drift <= 100
-        ):
+        if isinstance(drift, bool) or not is_finite(drift) or not 0 <= drift <= 100:
             raise ConfigError(f"nav_drift_pct: {drift!r} is not a percentage from 0 to 100")
 
     def power_w(self, speed_mps: float) -> float:
@@ -202,7 +205,7 @@ class Vehicle:
     # -- dynamics ---------------------------------------------------------------------------------
     def step(self, dt_s: float) -> VehicleState:
         """Advance by ``dt_s`` seconds (split into steps of at most 1 s for the turn limit)."""
-        if not math.isfinite(dt_s) or dt_s < 0:
+        if not is_finite(dt_s) or dt_s < 0:
             raise ConfigError(f"dt_s: {dt_s!r} is not a duration")
         remaining = dt_s
         while remaining > 1e-12:

@@ -101,6 +101,8 @@ class WorldProcess:
         self._last_sense_s = -math.inf
         self._stopping = False
         self._down_until: dict[str, float] = {}  # instance -> monotonic time to try it again
+        self._last_on_task: dict[str, tuple[str, str, tuple[float, float, float]]] = {}
+        """task -> (instance, vehicle, position) when last seen running it."""
 
     def now_s(self) -> float:
         """Mission time since the squad started (the scaled clock every process shares)."""
@@ -215,6 +217,8 @@ class WorldProcess:
             if spec.get("place_on_broker"):
                 positions[str(spec["node"])] = list(where)
         phase, task_id = agent["phase"], agent["task_id"]
+        if phase == "running" and task_id is not None and record["position"] is not None:
+            self._last_on_task[task_id] = (instance, name, record["position"])
         if (phase, task_id) != (record["phase"], record["task_id"]):
             record["phase"], record["task_id"] = phase, task_id
             print(json.dumps({"event": "vehicle_task", "vehicle": name, "task": task_id,
@@ -223,13 +227,22 @@ class WorldProcess:
                 record["tasks_completed"] += 1
                 self._finished(instance, name, task_id)
 
-    def _finished(self, instance: str, vehicle: str, task_id: str) -> None:
+    def _finished(
+        self,
+        instance: str,
+        vehicle: str,
+        task_id: str,
+        position: tuple[float, float, float] | None = None,
+    ) -> None:
+        """A task seen done: a reacquisition is classified where the vehicle is (``position``:
+        where it was last seen on the task, when its done phase was not seen)."""
         task = self.tasks.get(task_id)
         if task is None or task["done_s"] is not None:
             return
         task["done_s"] = round(self.now_s(), 1)
         contact = next((c for c in self.contacts if c.id == task["contact"]), None)
-        position = self.vehicles[vehicle]["position"]
+        if position is None:
+            position = self.vehicles[vehicle]["position"]
         if task["type"] != "reacquire" or contact is None or position is None:
             return
         verdict = self.sensor.inspect(self.world, contact, position[:2], self.sim.rng("sensor"))
@@ -283,6 +296,12 @@ class WorldProcess:
         for task_id, states in known.items():
             if task_id in self.states:
                 self.states[task_id] = best_state([self.states[task_id], *states])
+        # done, but its vehicle's done phase fell between two polls (or its instance died):
+        # classify it where the vehicle was last seen on it, before the mission can be complete
+        for task_id, task in self.tasks.items():
+            seen = self._last_on_task.get(task_id)
+            if self.states[task_id] == "done" and task["done_s"] is None and seen is not None:
+                self._finished(*seen[:2], task_id, position=seen[2])
         if (
             self.mission_complete_s is None
             and self.tasks

@@ -23,6 +23,7 @@ import subprocess
 import sys
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 import yaml
@@ -34,6 +35,7 @@ from d2caf_sitl.launcher import FaultRunner, Squad, layout_squad
 SCENARIO = Path(__file__).parents[2] / "sitl" / "d2caf_sitl" / "scenarios" / "small_processes.yaml"
 TIME_SCALE = 40.0
 VEHICLES = ("reacq-a", "reacq-b")
+NODES = {"reacq-a": 1, "reacq-b": 2}  # their node ids in small_processes.yaml
 
 
 @pytest.fixture
@@ -124,37 +126,39 @@ def _plan(squad: Squad, *faults: Fault) -> FaultRunner:
     return runner
 
 
-def _phases(squad: Squad, vehicle: str, seen: set[tuple[str | None, str]]) -> None:
-    status = squad.rpc(vehicle, "instance.status", timeout_s=0.5)
-    for agent in (status or {}).get("agents", []):
-        seen.add((agent["task_id"], agent["phase"]))
+def _listed(squad: Squad, instance: str, task_id: str) -> dict[str, Any] | None:
+    """The task as ``instance`` holds it (state, vehicle, ...), if it knows it."""
+    tasks = squad.rpc(instance, "tasks.list", timeout_s=1.0) or []
+    return next((t for t in tasks if t["id"] == task_id), None)
 
 
 def test_killed_for_good_mid_task_the_task_is_taken_over(squad: Squad) -> None:
-    tasks = [_inject(squad, 160.0, 90.0), _inject(squad, 60.0, 200.0)]
-    running: dict[str, str] = {}
+    tasks = [_inject(squad, 350.0, 250.0), _inject(squad, 380.0, 20.0)]  # minutes of travel
+    held: list[tuple[str, str]] = []
 
-    def someone_works() -> bool:
+    def the_squad_knows_a_claim() -> bool:
+        # a vehicle runs a task and the topside has heard that it holds it
         for task_id in tasks:
             worker = _worker(squad, task_id)
-            if worker is not None:
-                running[worker] = task_id
-        return bool(running)
+            task = None if worker is None else _listed(squad, "topside", task_id)
+            if worker and task and task["state"] == "active" and task["vehicle"] == NODES[worker]:
+                held.append((worker, task_id))
+                return True
+        return False
 
-    squad.wait_for(someone_works, 30, "a vehicle running a task")
-    victim, orphan = next(iter(running.items()))
+    squad.wait_for(the_squad_knows_a_claim, 40, "a task held by a vehicle, known at the topside")
+    victim, orphan = held[-1]
     runner = _plan(squad, Fault("kill", squad.mission_s(), None, victim))
     squad.check()
     assert runner.done and squad.procs[victim].returncode == -9
     survivor = next(v for v in VEHICLES if v != victim)
-    worked: set[tuple[str | None, str]] = set()
 
     def taken_over() -> bool:
-        _phases(squad, survivor, worked)
-        return (orphan, "done") in worked
+        task = _listed(squad, survivor, orphan)
+        return task is not None and task["state"] == "done" and task["vehicle"] == NODES[survivor]
 
     # the victim's claim times out at its teammates, then the survivor does its task too
-    squad.wait_for(taken_over, 90, f"{survivor} does {orphan} of {victim}")
+    squad.wait_for(taken_over, 120, f"{survivor} does {orphan} of {victim}")
     squad.wait_for(lambda: _every_live_instance_holds_done(squad, tasks), 60, "all done")
     assert set(squad.dead) == {victim}
 
@@ -195,17 +199,18 @@ def test_a_cut_mavlink_link_fails_the_task_with_a_reason_and_it_is_still_done(
     victim = found[-1]
     now_s = squad.mission_s()
     runner = _plan(squad, Fault("cut", now_s, now_s + 400.0, victim))
-    seen: set[tuple[str | None, str]] = set()
+    failures: list[dict[str, Any]] = []
 
     def failed_there() -> bool:
-        _phases(squad, victim, seen)
-        return (task_id, "failed") in seen
+        subject = {"subject": f"task:{task_id}"}
+        history = squad.rpc(victim, "world.history", subject, timeout_s=1.0) or []
+        failures[:] = [e["data"] for e in history if e["data"]["state"] == "failed"]
+        return bool(failures)
 
     # the adapter hears no heartbeat for its link timeout: the task fails with a reason
     squad.wait_for(failed_there, 40, f"{victim} fails {task_id}")
-    history = squad.rpc(victim, "world.history", {"subject": f"task:{task_id}"}) or []
-    failures = [e["data"] for e in history if e["data"]["state"] == "failed"]
-    assert failures and failures[0]["reason"] == FailReason.UNREACHABLE, history
+    assert failures[0]["vehicle"] == NODES[victim]
+    assert failures[0]["reason"] == FailReason.UNREACHABLE, failures
     log = (squad.log_dir / f"stub-{victim}.log").read_text(encoding="utf-8")
     assert "link cut" in log
     squad.wait_for(lambda: _every_live_instance_holds_done(squad, [task_id]), 90, "done")

@@ -32,13 +32,13 @@ restart             a long task under way, the adapter dropped (no close) and a 
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, fields
 
 from d2caf.adapter import Prediction, TaskPhase, TaskProgress, VehicleAdapter, VehicleStatus
 from d2caf.errors import AdapterError, UsageError
 from d2caf.mcm import MCM_TASKS
+from d2caf.numbers import is_finite
 from d2caf.tasks import FailReason, Task
 from d2caf_adapters.conformance.harness import AdapterHarness
 
@@ -182,12 +182,7 @@ class _Run:
 
 def _positive(harness: AdapterHarness, name: str) -> float:
     value = getattr(harness, name, None)
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, int | float)
-        or not math.isfinite(value)
-        or value <= 0
-    ):
+    if isinstance(value, bool) or not is_finite(value) or value <= 0:
         raise CheckFailure(f"harness.{name}: expected a positive number of seconds, saw {value!r}")
     return float(value)
 
@@ -212,7 +207,7 @@ class _Watch:
                 f"({progress.phase})"
             )
         pct = progress.progress_pct
-        if not (isinstance(pct, int | float) and math.isfinite(pct) and 0.0 <= pct <= 100.0):
+        if not (is_finite(pct) and 0.0 <= pct <= 100.0):
             raise self.fail(f"expected progress_pct within [0, 100], saw {pct!r}")
         if pct < self.last_pct:
             raise self.fail(
@@ -298,9 +293,7 @@ def _check_status(run: _Run, adapter: VehicleAdapter, watch: _Watch, *, required
         if item.name == "faults":
             if not isinstance(value, tuple) or not all(isinstance(v, str) for v in value):
                 raise watch.fail(f"expected status.faults a tuple of str, saw {value!r}")
-        elif isinstance(value, bool) or not (
-            isinstance(value, int | float) and math.isfinite(value)
-        ):
+        elif isinstance(value, bool) or not is_finite(value):
             raise watch.fail(f"expected status.{item.name} a finite number, saw {value!r}")
     if not 0.0 <= status.energy_pct <= 100.0:
         raise watch.fail(f"expected status.energy_pct within [0, 100], saw {status.energy_pct:g}")
@@ -389,7 +382,7 @@ def _predictions(run: _Run) -> None:
                 )
             for name in ("duration_s", "energy_wh"):
                 value = getattr(prediction, name)
-                if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                if not (is_finite(value) and value >= 0):
                     raise CheckFailure(f"{label}: expected {name} finite and >= 0, saw {value!r}")
             again = predict(task, label)
             if again != prediction:

@@ -19,6 +19,7 @@ from fractions import Fraction
 from typing import Any, ClassVar, Protocol
 
 from d2caf.errors import DecodeError, EncodeError
+from d2caf.numbers import is_finite
 
 __all__ = [
     "ArrayField",
@@ -353,7 +354,7 @@ class RealField(ScalarField):
         self.encoding, self.rounding, self.clamp = encoding, rounding, clamp
         exact_low = Fraction(low) if encoding == "offset" else Fraction(0)
         exact_resolution = Fraction(resolution) if not isinstance(resolution, float) else None
-        if isinstance(resolution, float) and math.isfinite(resolution):
+        if isinstance(resolution, float) and is_finite(resolution):
             exact_resolution = Fraction(repr(resolution))
         span = Fraction(high) - Fraction(low)
         if exact_resolution is None:  # pragma: no cover - evaluate_number gives Fractions
@@ -424,7 +425,7 @@ class RealField(ScalarField):
         """The code before two's complement wrapping (offset code for offset encoding)."""
         if not _is_number(value):
             raise EncodeError(f"{self.path}: {value!r} is not a number")
-        if not math.isfinite(value):
+        if not is_finite(value):
             raise EncodeError(f"{self.path}: {value!r} is not a finite number")
         code = self._round(self.scaled(value))
         if self.rounding == "floor" and value > self.high and not self.clamp:
@@ -626,7 +627,7 @@ class CustomField(ScalarField):
         elif low is not None or high is not None:
             if not _is_number(value):
                 raise EncodeError(f"{self.path}: {value!r} is not a number")
-            if not math.isfinite(value):
+            if not is_finite(value):
                 raise EncodeError(f"{self.path}: {value!r} is not a finite number")
             if low is not None and value < low:
                 if not self.clamp:

@@ -20,7 +20,6 @@ The runner: :func:`property_test` turns one property of one message into a hypot
 
 from __future__ import annotations
 
-import math
 import random
 import re
 import traceback
@@ -37,6 +36,7 @@ from hypothesis.strategies import SearchStrategy
 
 from d2caf.codec import CheckResult, load_codec_set
 from d2caf.errors import CodecError, DecodeError, EncodeError, PluginError
+from d2caf.numbers import is_finite
 from d2caf.plugins import GROUPS, PluginRegistry
 from d2caf.plugins import registry as default_plugins
 from d2caf_codecs.compact.fields import (
@@ -146,7 +146,7 @@ def _diff_real(field: RealField, sent: Any, got: Any, where: str) -> str | None:
     want = float(sent)
     if field.clamp:
         want = _clamped(want, field.low, field.high)
-    if not isinstance(got, float) or not math.isfinite(got):
+    if not isinstance(got, float) or not is_finite(got):
         return f"{where}: sent {sent!r}, got {got!r} (not a finite float)"
     slack = _slack(field, want)
     if field.rounding == "floor":
@@ -174,7 +174,7 @@ def _diff_custom(field: CustomField, sent: Any, got: Any, where: str) -> str | N
         return None if got == want else f"{where}: sent {sent!r}, got {got!r} (codec {field.key})"
     tolerance = field.codec.tolerance(want)
     scale = max(1.0, abs(want), *(abs(b) for b in bounds or ()))
-    if not math.isfinite(got) or abs(got - want) > tolerance + 1e-9 * scale:
+    if not is_finite(got) or abs(got - want) > tolerance + 1e-9 * scale:
         return (
             f"{where}: sent {sent!r}, got {got!r}, off by more than the codec's tolerance "
             f"{tolerance!r} (codec {field.key})"

@@ -19,6 +19,7 @@ from collections.abc import Mapping
 from d2caf.adapter import VehicleAdapter
 from d2caf.errors import UsageError
 from d2caf.mcm import MCM_TASKS
+from d2caf.numbers import is_finite
 from d2caf.plans import PerformanceModel, PlanParams
 from d2caf.tasks import Area, Task, TaskManager
 from d2caf.transport import Delivery, MediumHub, Received, SharedTransport, Transport
@@ -195,7 +196,7 @@ class CclHarness:
         )
 
     def advance(self, dt_s: float) -> float:
-        if not math.isfinite(dt_s) or dt_s < 0:
+        if not is_finite(dt_s) or dt_s < 0:
             raise UsageError(f"dt_s: {dt_s!r} is not a duration")
         node = self._require_node()
         end_s = self.now_s + dt_s
