@@ -899,8 +899,13 @@ def run_squad(
         squad._say("launcher", f"workdir {work}; {len(layout.processes)} processes")
         squad.start()
         complete_at: float | None = None
+        world_died = False
         while not stop.is_set() and squad.mission_s() < end_s:
-            squad.check()
+            if "world" in squad.check() and not restart:
+                # nothing senses or classifies any more: the mission cannot end
+                squad._say("launcher", f"the world process died: see {squad.log_dir}/world.log")
+                world_died = True
+                break
             done = squad.world_state().get("mission_complete_s")
             if done is not None and complete_at is None:
                 complete_at = float(done)
@@ -922,7 +927,7 @@ def run_squad(
         f" wall {report.get('wall_time_s')} s",
     )
     complete = report.get("mission_complete_s") is not None
-    return 0 if complete or duration_s is not None else 1
+    return 0 if (complete or duration_s is not None) and not world_died else 1
 
 
 # --------------------------------------------------------------------------- child entry points

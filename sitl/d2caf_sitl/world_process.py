@@ -298,7 +298,7 @@ class WorldProcess:
                 self.states[task_id] = best_state([self.states[task_id], *states])
         # done, but its vehicle's done phase fell between two polls (or its instance died):
         # classify it where the vehicle was last seen on it, before the mission can be complete
-        for task_id, task in self.tasks.items():
+        for task_id, task in list(self.tasks.items()):  # a classification may add a task
             seen = self._last_on_task.get(task_id)
             if self.states[task_id] == "done" and task["done_s"] is None and seen is not None:
                 self._finished(*seen[:2], task_id, position=seen[2])

@@ -32,7 +32,9 @@ from d2caf.tasks import FailReason
 from d2caf_sitl.faults import Fault
 from d2caf_sitl.launcher import FaultRunner, Squad, layout_squad
 
-SCENARIO = Path(__file__).parents[2] / "sitl" / "d2caf_sitl" / "scenarios" / "small_processes.yaml"
+SCENARIOS = Path(__file__).parents[2] / "sitl" / "d2caf_sitl" / "scenarios"
+SCENARIO = SCENARIOS / "small_processes.yaml"
+MISSION = SCENARIOS / "small_mission.yaml"  # a survey, two mines, a reacquisition vehicle
 TIME_SCALE = 40.0
 VEHICLES = ("reacq-a", "reacq-b")
 NODES = {"reacq-a": 1, "reacq-b": 2}  # their node ids in small_processes.yaml
@@ -219,25 +221,31 @@ def test_a_cut_mavlink_link_fails_the_task_with_a_reason_and_it_is_still_done(
     assert not squad.dead
 
 
-def test_d2caf_squad_runs_the_fault_plan_of_the_scenario_and_of_the_command_line(
+def test_d2caf_squad_completes_a_mission_with_the_fault_plans_of_the_scenario_and_command_line(
     tmp_path: Path,
 ) -> None:
-    doc = yaml.safe_load(SCENARIO.read_text(encoding="utf-8"))
+    # the whole chain as processes: the survey finds the mines, the reacquisition vehicle
+    # classifies them, each mine-like contact becomes an identify task, all done, then the report
+    doc = yaml.safe_load(MISSION.read_text(encoding="utf-8"))
     doc["faults"] = [{"kind": "drop", "loss": 1.0, "at_s": 300, "for_s": 120}]
     scenario = tmp_path / "faulty.yaml"
     scenario.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
     report_path = tmp_path / "report.json"
     command = [sys.executable, "-m", "d2caf", "squad", str(scenario), "--time-scale", "40"]
-    command += ["--duration", "600", "--report", str(report_path), "--workdir", str(tmp_path)]
+    command += ["--report", str(report_path), "--workdir", str(tmp_path)]
     command += ["--fault", "kind=reorder,probability=1,max_delay_s=20,at_s=420,for_s=120"]
-    done = subprocess.run(command, capture_output=True, text=True, timeout=120)
-    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]  # 0: complete
     report = json.loads(report_path.read_text(encoding="utf-8"))
+    assert report["mission_complete_s"] is not None
+    tasks = report["tasks"]
+    assert tasks["completed"] == tasks["total"] and tasks["by_type"]["identify"]["total"] == 2
+    assert report["mines"]["identified"] == 2
     faults = report["faults"]
     assert [f["kind"] for f in faults["plan"]] == ["drop", "reorder"]
     applied = [(a["fault"].split(" ")[0], a["planned_s"]) for a in faults["applied"]]
     assert applied == [("drop", 300.0), ("end", 420.0), ("reorder", 420.0), ("end", 540.0)]
     assert all(a["mission_s"] >= a["planned_s"] for a in faults["applied"])
     assert faults["medium"]["dropped"] > 0 and faults["medium"]["reordered"] > 0
-    assert "[faults] drop" in done.stdout
+    assert "[faults] drop" in done.stdout and "[world]" in done.stdout
     assert report["processes"]["count"] == 8 and not report["processes"]["dead"]
