@@ -3,13 +3,23 @@
 A task becomes a mission through :func:`d2caf.plans.plan_task`: one ``DO_CHANGE_SPEED`` (the
 cruise speed of the :class:`~d2caf.plans.PerformanceModel`) then one ``NAV_WAYPOINT`` per
 waypoint in ``MAV_FRAME_GLOBAL_INT`` (latitude/longitude * 1e7 from the squad's datum, altitude
-``-depth_m``, hold time in param1). Everything runs from :meth:`MavlinkAdapter.poll`; nothing
-blocks and the time is always ``now_s``:
+``-depth_m``, hold time in param1).
 
-- upload: MISSION_COUNT, one MISSION_ITEM_INT per MISSION_REQUEST(_INT) (duplicates answered
-  again), MISSION_COUNT resent when the vehicle says nothing for ``upload_timeout_s``, at most
-  ``upload_retries`` times in a row; then arm, set the autopilot's auto mode, MISSION_START, each
-  resent until its COMMAND_ACK;
+Home at item 0 (``first_item_is_home``): ArduPilot keeps its home position in mission item 0 and
+never executes it; its missions start at item 1, and MISSION_CURRENT / MISSION_ITEM_REACHED count
+with home included (MISSION_CURRENT's ``total`` leaves it out). PX4 has no such slot. With
+``first_item_is_home`` true the mission is a home placeholder (a NAV_WAYPOINT at the vehicle's
+last known position, or the first waypoint) followed by the plan's items from item 1, and every
+sequence number the adapter reads is shifted by one. ``None`` (the default) decides from the
+vehicle's HEARTBEAT: ``MAV_AUTOPILOT_ARDUPILOTMEGA`` means true, anything else false; a mission
+is built only once a heartbeat has been heard.
+
+Everything runs from :meth:`MavlinkAdapter.poll`; nothing blocks and the time is always ``now_s``:
+
+- upload (once the home rule is known): MISSION_COUNT, one MISSION_ITEM_INT per
+  MISSION_REQUEST(_INT) (duplicates answered again), MISSION_COUNT resent when the vehicle says
+  nothing for ``upload_timeout_s``, at most ``upload_retries`` times in a row; then arm, set the
+  autopilot's auto mode, MISSION_START, each resent until its COMMAND_ACK;
 - progress: the fraction of the plan's time (path at cruise speed plus holds) done, from
   MISSION_CURRENT, MISSION_ITEM_REACHED and the position (GLOBAL_POSITION_INT); done on
   MISSION_CURRENT ``MISSION_STATE_COMPLETE`` (or, from vehicles that do not report the state, when
@@ -19,7 +29,8 @@ blocks and the time is always ``now_s``:
   acknowledges someone else's upload); battery below ``low_battery_pct`` (``LOW_ENERGY``); no
   frame for ``heartbeat_timeout_s`` (the base class's link timeout, ``UNREACHABLE``);
 - stop: the autopilot's hold mode (ArduSub POSHOLD, Rover HOLD, PX4 AUTO_LOITER);
-- reattach after a restart: the mission is downloaded and compared with the task's.
+- reattach after a restart: the mission is downloaded and compared with the task's (but for a
+  home item 0: the vehicle reports its own home there).
 
 Signing (MAVLink 2, optional 32-byte key): outgoing frames are signed, unsigned or badly signed
 frames are refused, and the signature is checked *before* the stream timestamp moves
@@ -224,33 +235,46 @@ class MissionItem:
 
 
 def mission_items(
-    plan: Sequence[Waypoint], datum: tuple[float, float], speed_mps: float
+    plan: Sequence[Waypoint],
+    datum: tuple[float, float],
+    speed_mps: float,
+    *,
+    home: tuple[float, float, float] | None = None,
 ) -> list[MissionItem]:
-    """DO_CHANGE_SPEED to ``speed_mps`` then a NAV_WAYPOINT (GLOBAL_INT) per waypoint."""
-    items = [
+    """DO_CHANGE_SPEED to ``speed_mps`` then a NAV_WAYPOINT (GLOBAL_INT) per waypoint.
+
+    With ``home`` (east_m, north_m, depth_m) item 0 is a home placeholder there (ArduPilot's home
+    slot) and the plan's items follow from item 1.
+    """
+    items: list[MissionItem] = []
+
+    def waypoint(east_m: float, north_m: float, depth_m: float, hold_s: float) -> MissionItem:
+        lat, lon = local_to_latlon(datum[0], datum[1], east_m, north_m)
+        return MissionItem(
+            len(items),
+            M.MAV_FRAME_GLOBAL_INT,
+            M.MAV_CMD_NAV_WAYPOINT,
+            param1=float(hold_s),
+            param4=math.nan,  # yaw: the autopilot's choice
+            x=round(lat * 1e7),
+            y=round(lon * 1e7),
+            z=-float(depth_m),
+        )
+
+    if home is not None:
+        items.append(waypoint(*home, 0.0))
+    items.append(
         MissionItem(
-            0,
+            len(items),
             M.MAV_FRAME_MISSION,
             M.MAV_CMD_DO_CHANGE_SPEED,
             param1=1.0,
             param2=speed_mps,
             param3=-1.0,
         )
-    ]
+    )
     for point in plan:
-        lat, lon = local_to_latlon(datum[0], datum[1], point.east_m, point.north_m)
-        items.append(
-            MissionItem(
-                len(items),
-                M.MAV_FRAME_GLOBAL_INT,
-                M.MAV_CMD_NAV_WAYPOINT,
-                param1=float(point.hold_s),
-                param4=math.nan,  # yaw: the autopilot's choice
-                x=round(lat * 1e7),
-                y=round(lon * 1e7),
-                z=-float(point.depth_m),
-            )
-        )
+        items.append(waypoint(point.east_m, point.north_m, point.depth_m, point.hold_s))
     return items
 
 
@@ -288,11 +312,13 @@ class _Transfer:
 class _Run:
     task: Task
     plan: list[Waypoint]
-    items: list[MissionItem]
     move_s: list[float]
     hold_s: list[float]
     lengths_m: list[float]
     phase: _Phase
+    items: list[MissionItem] = field(default_factory=list)
+    home: bool | None = None
+    """Item 0 is a home placeholder (None: not known yet, the mission is not built)."""
     transfer: _Transfer | None = None
     reattached: bool = False
     current_seq: int = 0
@@ -305,8 +331,26 @@ class _Run:
     finished: bool = False
 
     @property
+    def ready(self) -> bool:
+        """The mission is built: the vehicle's sequence numbers can be read."""
+        return self.home is not None
+
+    @property
+    def first_waypoint_seq(self) -> int:
+        """The sequence number of the plan's first waypoint (after home and the speed change)."""
+        return 2 if self.home else 1
+
+    @property
     def last_seq(self) -> int:
         return len(self.items) - 1
+
+    def total_matches(self, total: int) -> bool:
+        """Whether MISSION_CURRENT's ``total`` is this mission's size as the vehicle counts it."""
+        if not self.home:
+            return total == len(self.items)
+        # MAVLink says to leave a home slot out of ``total`` and ArduPilot does (GCS_Common.cpp
+        # send_mission_current); mavlink/mavlink#1976 notes builds that counted it: take both
+        return total in (len(self.items) - 1, len(self.items))
 
     def fail(self, reason: str, code: int) -> None:
         if self.failure is None and not self.finished:
@@ -355,7 +399,12 @@ class MavlinkAdapter(VehicleAdapter):
         signing_key: bytes | None = None,
         signing_link_id: int = 0,
         stall_timeout_s: float = 600.0,
+        first_item_is_home: bool | None = None,
     ) -> None:
+        if first_item_is_home is not None and not isinstance(first_item_is_home, bool):
+            raise UsageError(
+                f"first_item_is_home: expected True, False or None, got {first_item_is_home!r}"
+            )
         super().__init__(
             vehicle_id=vehicle_id,
             name=name,
@@ -374,6 +423,8 @@ class MavlinkAdapter(VehicleAdapter):
         self.upload_retries = upload_retries
         self.low_battery_pct = low_battery_pct
         self.gcs_heartbeat_period_s = gcs_heartbeat_period_s
+        self.first_item_is_home = first_item_is_home
+        """Item 0 of a mission is the vehicle's home (None: from its HEARTBEAT's autopilot)."""
         self._sink = _Sink()
         self._mav = VerifyFirstMAVLink(self._sink, srcSystem=gcs_system, srcComponent=gcs_component)
         self._mav.robust_parsing = True
@@ -420,7 +471,8 @@ class MavlinkAdapter(VehicleAdapter):
         self._commands = [c for c in self._commands if not c.for_run]
         self._run = run
         run.transfer = _Transfer(now_s)
-        self._send_count()
+        self._build_items(run)
+        self._send_count()  # without a heartbeat yet: sent once one has come (_on_heartbeat)
 
     def stop_task(self, now_s: float) -> None:
         self._run = None
@@ -436,7 +488,8 @@ class MavlinkAdapter(VehicleAdapter):
         run.transfer = _Transfer(now_s)
         self._commands = [c for c in self._commands if not c.for_run]
         self._run = run
-        self._send(self._mav.mission_request_list_encode(*self.target, M.MAV_MISSION_TYPE_MISSION))
+        self._build_items(run)
+        self._request_list(run)
         return True
 
     def poll(self, now_s: float) -> Poll:
@@ -459,6 +512,8 @@ class MavlinkAdapter(VehicleAdapter):
             return Poll(status=status, details=details)
         if run.failure is not None:
             self._run = None
+            # the failed run's arm/auto/start must not go on: the vehicle would fly it anyway
+            self._commands = [c for c in self._commands if not c.for_run]
             reason, code = run.failure
             return Poll(status=status, failed_reason=reason, fail_code=code, details=details)
         if run.finished:
@@ -481,7 +536,6 @@ class MavlinkAdapter(VehicleAdapter):
             raise AdapterError(f"{self.name}: {exc}") from exc
         if not plan:
             raise AdapterError(f"{self.name}: task {task.id} has no waypoints")
-        items = mission_items(plan, self.datum, self.performance.cruise_speed_mps)
         if self._position is not None:
             prev = self._position[:2]
         else:  # not heard yet: the first leg counts as done
@@ -494,20 +548,58 @@ class MavlinkAdapter(VehicleAdapter):
         return _Run(
             task,
             plan,
-            items,
             move_s=[length / speed for length in lengths],
             hold_s=[point.hold_s for point in plan],
             lengths_m=lengths,
             phase=phase,
         )
 
+    # ArduPilot's home slot, the sources: AP_Mission.h AP_MISSION_FIRST_REAL_COMMAND = 1 ("command
+    # #0 reserved to hold home position"); AP_Mission.cpp read_cmd_from_storage (index 0 reads as
+    # the AHRS home) and set_current_cmd (0 restarts at 1); GCS_Common.cpp send_mission_current
+    # (total leaves home out, per mavlink/mavlink#1976); ArduPilot/ardupilot#1379 (item 0 is
+    # silently overwritten by home); MAVSDK PR #1893 (mission_raw adds home at 0 for ArduPilot
+    # only); ArduPilot/mavlink#360 ("ArduPilot stores home in the first element of the mission.
+    # Other autopilots do not.").
+    def _home_rule(self) -> bool | None:
+        """Whether item 0 is home: the option, else the heartbeat's autopilot (None: not heard)."""
+        if self.first_item_is_home is not None:
+            return self.first_item_is_home
+        if self._heartbeat is None:
+            return None
+        return bool(self._heartbeat.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA)
+
+    def _build_items(self, run: _Run) -> bool:
+        """Build the run's mission once the home rule is known; True if built by this call."""
+        if run.ready:
+            return False
+        home = self._home_rule()
+        if home is None:
+            return False
+        placeholder = None
+        if home:
+            # ArduPilot never executes item 0 and reads its own home back there (AP_Mission
+            # read_cmd_from_storage): the placeholder only fills the slot. Where the vehicle is
+            # (or the first waypoint) is a sane home should an autopilot take it for one.
+            if self._position is not None:
+                placeholder = self._position[:3]
+            else:
+                first = run.plan[0]
+                placeholder = (first.east_m, first.north_m, first.depth_m)
+        run.items = mission_items(
+            run.plan, self.datum, self.performance.cruise_speed_mps, home=placeholder
+        )
+        run.home = home
+        return True
+
     def _progress_of(self, run: _Run, now_s: float) -> tuple[float, float]:
         total = sum(run.move_s) + sum(run.hold_s)
         if total <= 0:
             return 99.0, 0.0
-        j = max(0, min(len(run.plan) - 1, run.current_seq - 1))  # waypoint index of the item
+        first = run.first_waypoint_seq
+        j = max(0, min(len(run.plan) - 1, run.current_seq - first))  # waypoint index of the item
         done = sum(run.move_s[:j]) + sum(run.hold_s[:j])
-        reached = run.reached_s.get(j + 1)
+        reached = run.reached_s.get(j + first)
         if reached is not None:
             done += run.move_s[j] + min(run.hold_s[j], max(0.0, now_s - reached))
         elif self._position is not None and run.lengths_m[j] > 0:
@@ -531,7 +623,7 @@ class MavlinkAdapter(VehicleAdapter):
         kind = msg.get_type()
         run = self._run
         if kind == "HEARTBEAT":
-            self._on_heartbeat(msg, run)
+            self._on_heartbeat(msg, now_s, run)
         elif kind == "GLOBAL_POSITION_INT":
             east, north = latlon_to_local(*self.datum, msg.lat / 1e7, msg.lon / 1e7)
             speed = math.hypot(msg.vx, msg.vy) / 100.0
@@ -551,6 +643,8 @@ class MavlinkAdapter(VehicleAdapter):
         elif run is None:
             if kind == "COMMAND_ACK" and self._for_us(msg):
                 self._on_command_ack(msg, now_s, None)
+        elif not run.ready:
+            return  # no mission built yet: nothing of the vehicle's can be ours
         elif kind == "MISSION_CURRENT":
             self._on_mission_current(msg, run)
         elif kind == "MISSION_ITEM_REACHED":
@@ -570,8 +664,15 @@ class MavlinkAdapter(VehicleAdapter):
         elif kind == "COMMAND_ACK" and self._for_us(msg):
             self._on_command_ack(msg, now_s, run)
 
-    def _on_heartbeat(self, msg: Any, run: _Run | None) -> None:
+    def _on_heartbeat(self, msg: Any, now_s: float, run: _Run | None) -> None:
         self._heartbeat = msg
+        if run is not None and self._build_items(run):  # it waited for this heartbeat
+            if run.phase is _Phase.UPLOAD:
+                self._send_count()
+            elif run.phase is _Phase.VERIFY:
+                self._request_list(run)
+            if run.transfer is not None:
+                run.transfer.sent_s, run.transfer.retries = now_s, 0
         modes = flight_modes(msg.autopilot, msg.type)
         if modes is not None:
             self._modes = modes
@@ -617,10 +718,9 @@ class MavlinkAdapter(VehicleAdapter):
         run.mission_current_seen = True
         if state:
             run.mission_state = state
-        if (total and total != len(run.items)) or state == M.MISSION_STATE_NO_MISSION:
-            self._preempted(
-                run, f"the vehicle's mission now has {total} items, not our {len(run.items)}"
-            )
+        if (total and not run.total_matches(total)) or state == M.MISSION_STATE_NO_MISSION:
+            ours = len(run.items) - (1 if run.home else 0)  # as the vehicle counts: without home
+            self._preempted(run, f"the vehicle's mission now has {total} items, not our {ours}")
             return
         if msg.seq < run.max_seq:
             self._preempted(
@@ -693,6 +793,8 @@ class MavlinkAdapter(VehicleAdapter):
     def _send_count(self) -> None:
         run = self._run
         assert run is not None
+        if not run.ready:
+            return  # no heartbeat yet: the mission waits for its home rule
         self._send(
             self._mav.mission_count_encode(*self.target, len(run.items), M.MAV_MISSION_TYPE_MISSION)
         )
@@ -726,8 +828,18 @@ class MavlinkAdapter(VehicleAdapter):
             )
             return
         transfer.count = msg.count
+        transfer.next_seq = 1 if run.home else 0  # item 0 is the vehicle's own home: not compared
         transfer.sent_s, transfer.retries = now_s, 0
-        self._request_item(run)
+        if transfer.next_seq < transfer.count:
+            self._request_item(run)
+        else:  # pragma: no cover - a mission always has its speed change after home
+            self._end_download(run, ok=True)
+
+    def _request_list(self, run: _Run) -> None:
+        if run.ready:  # else once the heartbeat has come: the comparison needs the home rule
+            self._send(
+                self._mav.mission_request_list_encode(*self.target, M.MAV_MISSION_TYPE_MISSION)
+            )
 
     def _request_item(self, run: _Run) -> None:
         assert run.transfer is not None
@@ -785,9 +897,7 @@ class MavlinkAdapter(VehicleAdapter):
             self._end_download(run, ok=False)
             return
         if transfer.count is None:
-            self._send(
-                self._mav.mission_request_list_encode(*self.target, M.MAV_MISSION_TYPE_MISSION)
-            )
+            self._request_list(run)
         else:
             self._request_item(run)
 
@@ -934,6 +1044,7 @@ _KNOWN = {
     "signing_link_id",
     "capabilities",
     "stall_timeout_s",
+    "first_item_is_home",
 }
 
 
@@ -1020,6 +1131,12 @@ def mavlink_adapter(params: Mapping[str, Any], *, vehicle_id: int, name: str) ->
     except UsageError as exc:  # pragma: no cover - the checks above are stricter
         raise ConfigError(f"adapter.{exc}") from exc
     battery = params.get("battery_wh")
+    home = params.get("first_item_is_home")
+    if home is not None and not isinstance(home, bool):
+        raise ConfigError(
+            f"adapter.first_item_is_home: expected true, false or null (from the heartbeat),"
+            f" got {home!r}"
+        )
     common: dict[str, Any] = {
         "vehicle_id": vehicle_id,
         "name": name,
@@ -1040,6 +1157,7 @@ def mavlink_adapter(params: Mapping[str, Any], *, vehicle_id: int, name: str) ->
         "signing_key": key,
         "signing_link_id": p.integer("signing_link_id", 0, 0, 255),
         "stall_timeout_s": p.number("stall_timeout_s", 600.0, positive=True),
+        "first_item_is_home": home,
     }
     link = MavutilLink(
         url, source_system=common["gcs_system"], source_component=common["gcs_component"]

@@ -22,6 +22,14 @@ When armed and in auto (mission) mode it flies the mission on a :class:`~d2caf_s
 A waypoint's param1 is its hold time (s, kinematic time), as in ArduPilot and PX4:
 MISSION_ITEM_REACHED is sent on arrival, the next item starts when the hold is over.
 
+Home at item 0 (ArduPilot only, as ArduPilot's AP_Mission: ``AP_MISSION_FIRST_REAL_COMMAND`` is 1):
+an uploaded mission's item 0 is stored as the home position and never executed, whatever it is
+(a DO_CHANGE_SPEED there is lost); the mission starts at item 1 (MISSION_CURRENT says seq 1 once
+the mission is stored, MISSION_START and MISSION_SET_CURRENT to 0 start at 1), MISSION_CURRENT's
+``total`` leaves home out, and HOME_POSITION answers with item 0's position (the datum before a
+mission is uploaded). A mission of home alone has nothing to fly. The generic (PX4-like) autopilot
+has no home slot: item 0 is a normal item.
+
 Signing (``signing_key``, 32 bytes): frames are signed, and unsigned or badly signed frames are
 ignored; the signature is checked before the stream timestamp moves
 (:class:`d2caf_adapters.mavlink.VerifyFirstMAVLink`). The UDP shell can drop datagrams both ways
@@ -205,7 +213,10 @@ class MavlinkVehicle:
             self._parser.signing = self._mav.signing  # one timestamp for both directions
         self._parser.robust_parsing = True
         self.mission: list[MissionItem] = []
+        """The stored mission (item 0 is home for ArduPilot); set by the mission protocol."""
         self.current_seq = 0
+        self.home: tuple[float, float, float] | None = None
+        """(lat_deg, lon_deg, alt_m) of the home position from item 0 (ArduPilot), once uploaded."""
         self.armed = False
         self.mode = "manual"
         self.mission_complete = False
@@ -230,6 +241,24 @@ class MavlinkVehicle:
     def _boot_ms(self, now_s: float) -> int:
         start = self._start_s if self._start_s is not None else now_s
         return int(max(0.0, now_s - start) * 1000) & 0xFFFFFFFF
+
+    @property
+    def first_item_is_home(self) -> bool:
+        """ArduPilot's rule: mission item 0 is home, the mission starts at item 1."""
+        return bool(self.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA)
+
+    @property
+    def first_seq(self) -> int:
+        """The first item a mission flies."""
+        return 1 if self.first_item_is_home else 0
+
+    @property
+    def mission_speed_mps(self) -> float | None:
+        """The speed a flown DO_CHANGE_SPEED set (None: none flown since the mission was stored)."""
+        return self._mission_speed
+
+    def _has_items_to_fly(self) -> bool:
+        return len(self.mission) > self.first_seq
 
     @property
     def custom_mode(self) -> int:
@@ -373,10 +402,14 @@ class MavlinkVehicle:
 
     def _set_mission(self, items: list[MissionItem]) -> None:
         self.mission = list(items)
-        self.current_seq = 0
         self._hold_until_s = None
-        self.mission_complete = False
         self._mission_speed = None
+        if self.first_item_is_home and items:
+            home = items[0]  # stored as home, never flown
+            self.home = (home.x / 1e7, home.y / 1e7, home.z)
+        self.current_seq = self.first_seq if self._has_items_to_fly() else 0
+        # home alone: nothing to fly (a mission set any other way flies from current_seq)
+        self.mission_complete = bool(items) and not self._has_items_to_fly()
         if self.mode == "auto":
             self.vehicle.stop()
         self._send_mission_current()
@@ -452,8 +485,9 @@ class MavlinkVehicle:
         self._set_current(msg.seq)
 
     def _set_current(self, seq: int) -> bool:
-        if not 0 <= seq < len(self.mission):
+        if not 0 <= seq < len(self.mission) or not self._has_items_to_fly():
             return False
+        seq = max(seq, self.first_seq)  # ArduPilot: 0 restarts the mission at item 1
         self.current_seq = seq
         self.mission_complete = False
         self._hold_until_s = None
@@ -464,7 +498,9 @@ class MavlinkVehicle:
         self._send(self._mission_current_msg())
 
     def _mission_current_msg(self) -> Any:
-        if not self.mission:
+        # ArduPilot leaves home out of ``total`` (GCS_MAVLINK::send_mission_current)
+        total = max(0, len(self.mission) - self.first_seq)
+        if total == 0:
             state = M.MISSION_STATE_NO_MISSION
         elif self.mission_complete:
             state = M.MISSION_STATE_COMPLETE
@@ -472,7 +508,7 @@ class MavlinkVehicle:
             state = M.MISSION_STATE_ACTIVE
         else:
             state = M.MISSION_STATE_NOT_STARTED
-        return self._mav.mission_current_encode(self.current_seq, len(self.mission), state, 0)
+        return self._mav.mission_current_encode(self.current_seq, total, state, 0)
 
     # -- commands ---------------------------------------------------------------------------------
     def _on_command(self, msg: Any, now_s: float) -> None:
@@ -501,13 +537,13 @@ class MavlinkVehicle:
             ok = self._set_mode(int(p[0]), custom)
             return int(M.MAV_RESULT_ACCEPTED if ok else M.MAV_RESULT_DENIED)
         if command == M.MAV_CMD_MISSION_START:
-            if not self.mission:
+            if not self._has_items_to_fly():
                 return int(M.MAV_RESULT_DENIED)
             first = int(p[0])
             if 0 < first < len(self.mission):
                 self.current_seq = first
             elif self.mission_complete:
-                self.current_seq = 0
+                self.current_seq = self.first_seq
             self.mission_complete = False
             self._enter_mode("auto")
             return int(M.MAV_RESULT_ACCEPTED)
@@ -702,10 +738,13 @@ class MavlinkVehicle:
             )
         if msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
             lat0, lon0 = self.datum
+            alt0 = 0.0
+            if self.home is not None:
+                lat0, lon0, alt0 = self.home
             return mav.home_position_encode(
                 round(lat0 * 1e7),
                 round(lon0 * 1e7),
-                0,
+                round(alt0 * 1000),
                 0.0,
                 0.0,
                 0.0,
@@ -883,7 +922,13 @@ def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--lon", type=float, default=6.0, help="start (and datum) longitude, deg")
     parser.add_argument("--speed", type=float, default=1.5, help="cruise speed, m/s")
     parser.add_argument(
-        "--autopilot", choices=("ardupilot", "generic"), default="ardupilot", help="autopilot type"
+        "--autopilot",
+        choices=("ardupilot", "generic"),
+        default="ardupilot",
+        help=(
+            "autopilot type: ardupilot (ArduSub modes; mission item 0 is home, never flown: the"
+            " mission starts at item 1) or generic (PX4-style modes; item 0 is a normal item)"
+        ),
     )
     parser.add_argument(
         "--time-scale", type=float, default=1.0, help="run the kinematics N x faster than real time"

@@ -14,6 +14,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 os.environ["MAVLINK20"] = "1"
 
 from pymavlink.dialects.v20 import common as M
@@ -354,8 +356,12 @@ def test_three_vehicles_on_one_stream_each_store_their_own_mission() -> None:
     assert [len(v.mission) for v in vehicles] == [4, 6, 8]
 
 
-def test_mission_flies_to_the_last_item() -> None:
-    vehicle = _make()
+@pytest.mark.parametrize(
+    ("autopilot", "first"), [(M.MAV_AUTOPILOT_ARDUPILOTMEGA, 1), (M.MAV_AUTOPILOT_GENERIC, 0)]
+)
+def test_mission_flies_to_the_last_item(autopilot: int, first: int) -> None:
+    # ArduPilot keeps item 0 as home and flies from item 1; the generic autopilot flies item 0
+    vehicle = _make(autopilot=autopilot)
     gcs = GroundStation(vehicle)
     gcs.tick(0.0)
     n = 25
@@ -369,9 +375,10 @@ def test_mission_flies_to_the_last_item() -> None:
             break
     assert vehicle.mission_complete
     reached = [m.seq for m in _of(msgs, "MISSION_ITEM_REACHED")]
-    assert reached == list(range(n))
+    assert reached == list(range(first, n))
     currents = [m.seq for m in _of(msgs, "MISSION_CURRENT")]
-    assert currents == sorted(currents) and currents[-1] == n - 1 and set(range(n)) <= set(currents)
+    assert currents == sorted(currents) and currents[-1] == n - 1
+    assert set(range(first, n)) <= set(currents) and currents[0] == first
     assert _of(msgs, "MISSION_CURRENT")[-1].mission_state == M.MISSION_STATE_COMPLETE
     # it is at the last waypoint, at depth, and the speed item took effect
     lat, lon, _ = _waypoints(n)[-1]
@@ -405,7 +412,7 @@ def test_not_flying_when_disarmed_or_not_in_auto() -> None:
     gcs.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3.0)
     for _ in range(300):
         gcs.tick(1.0)
-    assert vehicle.reached == [0, 1, 2]
+    assert vehicle.reached == [1, 2]  # item 0 is ArduSub's home: never flown
 
 
 def test_time_scale_speeds_up_the_kinematics_only() -> None:

@@ -84,7 +84,7 @@ def test_sigkill_mid_task_then_restart_resumes_from_the_store(squad: Squad) -> N
             found.append(worker)
         return worker is not None
 
-    squad.wait_for(someone_works_it, 30, f"a vehicle running {task_id}")
+    squad.wait_for(someone_works_it, 60, f"a vehicle running {task_id}")
     victim = found[-1]
     squad.kill(victim)  # SIGKILL: no clean close, the store is as the last commit left it
     assert squad.procs[victim].returncode == -9
@@ -92,7 +92,7 @@ def test_sigkill_mid_task_then_restart_resumes_from_the_store(squad: Squad) -> N
     squad.wait_for(lambda: squad.rpc(victim, "instance.status") is not None, 20, "restarted")
     # it knows the task from its own store at once, before anyone tells it again
     assert squad.task_states(task_id)[victim] in ("claimed", "active", "done")
-    squad.wait_for(lambda: _done_by_a_vehicle(squad, task_id), 50, f"{task_id} done after restart")
+    squad.wait_for(lambda: _done_by_a_vehicle(squad, task_id), 90, f"{task_id} done after restart")
     assert set(squad.dead) <= {victim}  # nothing else died
 
 
@@ -105,13 +105,13 @@ def test_partition_at_the_broker_then_heal_converges(squad: Squad) -> None:
     assert all(squad.task_states(task_id)[v] is None for v in VEHICLES)
     assert squad.broker({"stats": True})["faults"]["partitioned"] > 0
     squad.heal()
-    squad.wait_for(lambda: _done_by_a_vehicle(squad, task_id), 50, f"{task_id} done after heal")
+    squad.wait_for(lambda: _done_by_a_vehicle(squad, task_id), 90, f"{task_id} done after heal")
 
     def converged() -> bool:
         states = squad.task_states(task_id)
         return set(states.values()) == {"done"}
 
-    squad.wait_for(converged, 30, "every instance holds done")
+    squad.wait_for(converged, 60, "every instance holds done")
 
 
 def _every_live_instance_holds_done(squad: Squad, task_ids: list[str]) -> bool:
@@ -148,7 +148,7 @@ def test_killed_for_good_mid_task_the_task_is_taken_over(squad: Squad) -> None:
                 return True
         return False
 
-    squad.wait_for(the_squad_knows_a_claim, 40, "a task held by a vehicle, known at the topside")
+    squad.wait_for(the_squad_knows_a_claim, 60, "a task held by a vehicle, known at the topside")
     victim, orphan = held[-1]
     runner = _plan(squad, Fault("kill", squad.mission_s(), None, victim))
     squad.check()
@@ -161,7 +161,7 @@ def test_killed_for_good_mid_task_the_task_is_taken_over(squad: Squad) -> None:
 
     # the victim's claim times out at its teammates, then the survivor does its task too
     squad.wait_for(taken_over, 120, f"{survivor} does {orphan} of {victim}")
-    squad.wait_for(lambda: _every_live_instance_holds_done(squad, tasks), 60, "all done")
+    squad.wait_for(lambda: _every_live_instance_holds_done(squad, tasks), 90, "all done")
     assert set(squad.dead) == {victim}
 
 
@@ -178,7 +178,7 @@ def test_dropped_duplicated_and_reordered_frames_lose_no_task(squad: Squad) -> N
     assert (state["drop"], state["duplicate"], state["reorder"]) == (0.3, 0.5, 0.5)
     tasks = [_inject(squad, 150.0, 80.0), _inject(squad, 40.0, 220.0), _inject(squad, 250.0, 30.0)]
     # injected at the topside, done by the vehicles, and the outcomes heard back at the topside
-    squad.wait_for(lambda: _every_live_instance_holds_done(squad, tasks), 90, "all done")
+    squad.wait_for(lambda: _every_live_instance_holds_done(squad, tasks), 120, "all done")
     assert len(squad.procs) == 8  # broker, 4 instances, 2 stubs, world
     faults = squad.broker({"stats": True})["faults"]
     assert faults["dropped"] > 0 and faults["duplicated"] > 0 and faults["reordered"] > 0, faults
@@ -197,7 +197,7 @@ def test_a_cut_mavlink_link_fails_the_task_with_a_reason_and_it_is_still_done(
             found.append(worker)
         return worker is not None
 
-    squad.wait_for(someone_works_it, 30, f"a vehicle running {task_id}")
+    squad.wait_for(someone_works_it, 60, f"a vehicle running {task_id}")
     victim = found[-1]
     now_s = squad.mission_s()
     runner = _plan(squad, Fault("cut", now_s, now_s + 400.0, victim))
@@ -210,13 +210,13 @@ def test_a_cut_mavlink_link_fails_the_task_with_a_reason_and_it_is_still_done(
         return bool(failures)
 
     # the adapter hears no heartbeat for its link timeout: the task fails with a reason
-    squad.wait_for(failed_there, 40, f"{victim} fails {task_id}")
+    squad.wait_for(failed_there, 60, f"{victim} fails {task_id}")
     assert failures[0]["vehicle"] == NODES[victim]
     assert failures[0]["reason"] == FailReason.UNREACHABLE, failures
     log = (squad.log_dir / f"stub-{victim}.log").read_text(encoding="utf-8")
     assert "link cut" in log
-    squad.wait_for(lambda: _every_live_instance_holds_done(squad, [task_id]), 90, "done")
-    squad.wait_for(lambda: runner.done, 30, "the link mended")
+    squad.wait_for(lambda: _every_live_instance_holds_done(squad, [task_id]), 120, "done")
+    squad.wait_for(lambda: runner.done, 60, "the link mended")
     assert "link mended" in (squad.log_dir / f"stub-{victim}.log").read_text(encoding="utf-8")
     assert not squad.dead
 

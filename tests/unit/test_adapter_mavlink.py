@@ -170,7 +170,12 @@ def test_task_flies_to_done_with_monotone_progress_and_the_mission_on_the_vehicl
     assert seen[-1].phase is TaskPhase.DONE, seen[-1]
     stored = harness.vehicle.mission
     items = mission_items(plan_task(task, harness.plan_params), DATUM, 1.5)
-    assert [(s.command, s.x, s.y) for s in stored] == [(i.command, i.x, i.y) for i in items]
+    # an ArduSub stub: a home placeholder at item 0 (where the vehicle was), then the plan's
+    assert stored[0].command == M.MAV_CMD_NAV_WAYPOINT
+    assert latlon_to_local(*DATUM, stored[0].x / 1e7, stored[0].y / 1e7) == pytest.approx(
+        (0.0, 0.0), abs=0.05
+    )
+    assert [(s.command, s.x, s.y) for s in stored[1:]] == [(i.command, i.x, i.y) for i in items]
     pcts = [p.progress_pct for p in seen]
     assert pcts == sorted(pcts)
     middle = [p for p in pcts if 30 < p < 70]
@@ -190,7 +195,7 @@ def test_progress_follows_the_path_not_the_item_count() -> None:
     first = math.hypot(plan[0].east_m, plan[0].north_m)
     while math.hypot(*_pos(harness)) < first / 2:
         progress = _run(harness, adapter, 0.5)[-1]
-    assert harness.vehicle.current_seq == 1  # still on the first waypoint
+    assert harness.vehicle.current_seq == 2  # still on the first waypoint (after home, speed)
     assert 25.0 < progress.progress_pct < 45.0
 
 
@@ -245,10 +250,11 @@ def test_disarming_fails_the_task() -> None:
 def test_a_second_ground_station_uploading_a_mission_preempts_the_task() -> None:
     harness, adapter, _ = _running()
     other = Gcs(harness)  # a private channel: the adapter only sees the stub's periodic frames
-    other.upload([local_to_latlon(*DATUM, 0.0, 50.0), local_to_latlon(*DATUM, 50.0, 50.0)])
+    other.upload([local_to_latlon(*DATUM, 5.0 * i, 50.0) for i in range(3)])  # home + 2
     seen = _run(harness, adapter, 5)
     assert seen[-1].phase is TaskPhase.FAILED
-    assert seen[-1].reason.startswith("preempted: the vehicle's mission now has 2 items")
+    # ArduPilot's MISSION_CURRENT total leaves home out, ours too
+    assert seen[-1].reason == "preempted: the vehicle's mission now has 2 items, not our 7"
 
 
 def test_a_same_size_mission_from_another_station_on_a_shared_channel_preempts() -> None:
@@ -258,8 +264,8 @@ def test_a_same_size_mission_from_another_station_on_a_shared_channel_preempts()
     other.upload([local_to_latlon(*DATUM, 5.0 * i, 60.0) for i in range(n)])
     seen = _run(harness, adapter, 1)
     assert seen[-1].phase is TaskPhase.FAILED
-    # the vehicle went back to item 0 (and acknowledged system 254's upload)
-    assert seen[-1].reason == "preempted: the vehicle's mission restarted (item 0 after 1)"
+    # the vehicle went back to item 1, its first after home (and acknowledged system 254's upload)
+    assert seen[-1].reason == "preempted: the vehicle's mission restarted (item 1 after 2)"
 
 
 def test_the_vehicle_acknowledging_another_upload_preempts() -> None:
@@ -344,7 +350,8 @@ def test_restart_finds_another_mission_and_fails() -> None:
     fresh.resume(task, harness.now)
     seen = _run(harness, fresh, 10)
     assert seen[-1].phase is TaskPhase.FAILED
-    assert seen[-1].reason == "after a restart: the vehicle's mission item 0 is not the task's"
+    # item 0 is the vehicle's home: not compared; item 1 is the other station's waypoint
+    assert seen[-1].reason == "after a restart: the vehicle's mission item 1 is not the task's"
 
 
 # -- signing --------------------------------------------------------------------------------------

@@ -26,7 +26,7 @@ SUBSTEP_S = 0.5
 
 
 class MavlinkHarness:
-    """One MAVLink stub (ArduSub by default), its in-memory link and its adapters."""
+    """One MAVLink stub (ArduSub by default: item 0 is home), its in-memory link, its adapters."""
 
     name = "mavlink-sitl"
 
@@ -41,12 +41,15 @@ class MavlinkHarness:
         adapter_signing_key: bytes | None = None,
         battery_wh: float = 1000.0,
         energy_wh: float | None = None,
+        first_item_is_home: bool | None = None,
     ) -> None:
         self.link_timeout_s = 5.0
         self.poll_period_s = 0.5
         self.max_task_s = 900.0
         self.now = 0.0
         self.loss = loss
+        self.first_item_is_home = first_item_is_home
+        """The adapters' option (None: from the stub's heartbeat, as at sea)."""
         self.rng = random.Random(seed)
         self.signing_key = signing_key
         self.adapter_signing_key = (
@@ -97,6 +100,7 @@ class MavlinkHarness:
             battery_wh=self.vehicle.vehicle.spec.battery_wh,
             heartbeat_timeout_s=self.link_timeout_s,
             signing_key=self.adapter_signing_key,
+            first_item_is_home=self.first_item_is_home,
         )
 
     def advance(self, dt_s: float) -> float:
