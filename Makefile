@@ -5,7 +5,9 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 HYPOTHESIS_PROFILE ?= ci
-PYTEST_WORKERS ?= 2
+# one more worker than the 2 cores CI has: the process tests spend most of their time waiting on
+# real processes and sockets, and a third worker fills that time (8.5 min instead of 9.5 here)
+PYTEST_WORKERS ?= 3
 
 .PHONY: run test lint bench venv clean browser fuzz
 

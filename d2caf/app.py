@@ -44,9 +44,9 @@ _ALLOCATION_PERIOD_S = 10.0
 """How often each agent's allocator decides (``allocator.period_s``)."""
 
 _OUTCOMES = frozenset({"done", "failed", "abandoned", "cancelled"})
-_REANNOUNCE_TIMES = 4
-"""An announced task or outcome goes out this many times in all (again after 1, 2, 4 status
-periods)."""
+_REANNOUNCE_TIMES = 5
+"""An announced task or outcome goes out this many times in all (again after 1, 2, 4, 8 status
+periods: the repeats span 15 periods, longer than a drop burst the soak draws)."""
 
 _COUNTER_RESERVE = 64
 """Frame counters are persisted in blocks: a restart skips at most this many, never reuses one."""

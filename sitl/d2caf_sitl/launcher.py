@@ -729,20 +729,14 @@ class FaultRunner:
             if fault.kind == "drop":
                 keep *= 1.0 - fault.probability
         command["drop"] = round(1.0 - keep, 6)
-        duplicate = max(
-            (f for f in self._active if f.kind == "duplicate"),
-            key=lambda f: f.probability,
-            default=None,
-        )
-        command["duplicate"] = 0.0 if duplicate is None else duplicate.probability
-        command["duplicate_delay_s"] = 0.0 if duplicate is None else duplicate.delay_s
-        reorder = max(
-            (f for f in self._active if f.kind == "reorder"),
-            key=lambda f: f.probability,
-            default=None,
-        )
-        command["reorder"] = 0.0 if reorder is None else reorder.probability
-        command["reorder_s"] = 0.0 if reorder is None else reorder.delay_s
+        for kind, delay_key in (("duplicate", "duplicate_delay_s"), ("reorder", "reorder_s")):
+            strongest = max(
+                (f for f in self._active if f.kind == kind),
+                key=lambda f: f.probability,
+                default=None,
+            )
+            command[kind] = 0.0 if strongest is None else strongest.probability
+            command[delay_key] = 0.0 if strongest is None else strongest.delay_s
         return command
 
 

@@ -438,22 +438,19 @@ def parse_fault(value: object, path: str, vehicles: Sequence[VehicleConfig]) -> 
     start_s = _num(doc["at_s"], f"{path}.at_s", minimum=0.0)
     end_s = None if kind == "kill" else start_s + _num(doc["for_s"], f"{path}.for_s", positive=True)
     by_name = {v.name: v for v in vehicles}
-    if kind in ("restart", "kill"):
-        instances = [v.name for v in vehicles if v.role == "gateway" or not v.detached]
-        target = _str(doc["instance"], f"{path}.instance")
-        if target not in instances:
+    if kind in ("restart", "kill", "cut"):
+        if kind == "cut":
+            key, problem, listed = "vehicle", "has no MAVLink or CAN command link", "those that do"
+            targets = [
+                v.name for v in vehicles if v.adapter in ("mavlink", "can") and not v.detached
+            ]
+        else:
+            key, problem, listed = "instance", "is not an instance of the scenario", "instances"
+            targets = [v.name for v in vehicles if v.role == "gateway" or not v.detached]
+        target = _str(doc[key], f"{path}.{key}")
+        if target not in targets:
             raise ConfigError(
-                f"{path}.instance: {target!r} is not an instance of the scenario "
-                f"(instances: {', '.join(instances)})"
-            )
-        return Fault(kind, start_s, end_s, target)
-    if kind == "cut":
-        linked = [v.name for v in vehicles if v.adapter in ("mavlink", "can") and not v.detached]
-        target = _str(doc["vehicle"], f"{path}.vehicle")
-        if target not in linked:
-            raise ConfigError(
-                f"{path}.vehicle: {target!r} has no MAVLink or CAN command link "
-                f"(those that do: {', '.join(linked) or 'none'})"
+                f"{path}.{key}: {target!r} {problem} ({listed}: {', '.join(targets) or 'none'})"
             )
         return Fault(kind, start_s, end_s, target)
     if kind == "partition":

@@ -55,6 +55,7 @@ from d2caf_sitl.squad import SquadOptions, SquadSimulation
 
 __all__ = [
     "FAULT_KINDS",
+    "SETTLE_S",
     "SOAK_OPTIONS",
     "Fault",
     "RunResult",
@@ -68,10 +69,15 @@ __all__ = [
 ]
 
 
-SOAK_OPTIONS = SquadOptions(physics_period_s=2.0, app_period_s=4.0)
+SOAK_OPTIONS = SquadOptions(physics_period_s=2.0, app_period_s=4.0, settle_s=math.inf)
 """Coarser steps than the default (the soak wants many runs). A run stops as soon as the
-mission is complete and every live instance knows every outcome, or ``settle_s`` after the
-mission completed."""
+mission is complete, every fault is over and every live instance knows every outcome, or
+:data:`SETTLE_S` after the later of the mission's completion and the end of the last fault (the
+squad's own settle timer is off: a fault still under way when the mission completes must end
+first)."""
+
+SETTLE_S = 900.0
+"""The longest a run waits for the live instances to agree once the mission and faults are over."""
 
 _FAULT_WINDOW_S = (200.0, 1500.0)
 """Faults start while the mission is under way (it ends after ~2000 s without faults)."""
@@ -264,11 +270,10 @@ def run_one(
     def converged() -> None:
         # stop once the mission is complete, every fault is over and every live instance
         # knows every task's outcome (the settle time is only the longest it may take)
-        if (
-            squad.mission_complete_s is not None
-            and squad.sim.now_s >= quiet_s
-            and not _unsettled(squad, lost)
-        ):
+        complete_s = squad.mission_complete_s
+        if complete_s is None or squad.sim.now_s < quiet_s:
+            return
+        if not _unsettled(squad, lost) or squad.sim.now_s >= max(complete_s, quiet_s) + SETTLE_S:
             squad.sim.stop()
 
     squad.sim.every(_CONVERGED_CHECK_S, converged, label="converged", start_s=0.0)

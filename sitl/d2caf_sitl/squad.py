@@ -109,7 +109,7 @@ class SquadOptions:
     position_log_period_s: float = 60.0
     settle_s: float = 900.0
     """After the last task is done, how long the squad runs on (news of it spreads) before
-    the run stops."""
+    the run stops (inf: until the caller stops it or the run's end)."""
     store_dir: Path | None = None
     """Where each instance's SQLite world store goes (``NAME.sqlite``); None: a MemoryStore
     per instance, kept by the simulation so that it outlives a killed instance."""
@@ -751,7 +751,8 @@ class SquadSimulation:
             self.mission_complete_s = now_s
             self.sim.log("mission_complete", tasks=len(self.tasks))
             # run on a little so that the last outcomes reach every instance, then stop
-            self.sim.after(self.options.settle_s, self.sim.stop, label="settle")
+            if math.isfinite(self.options.settle_s):  # inf: the caller decides when to stop
+                self.sim.after(self.options.settle_s, self.sim.stop, label="settle")
 
     def _known_anywhere(self, task_id: TaskId) -> bool:
         return any(

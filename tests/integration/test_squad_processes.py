@@ -69,13 +69,8 @@ def _worker(squad: Squad, task_id: str) -> str | None:
     return None
 
 
-def _done_by_a_vehicle(squad: Squad, task_id: str) -> bool:
-    states = squad.task_states(task_id)
-    return any(states[v] == "done" for v in VEHICLES)
-
-
-def test_sigkill_mid_task_then_restart_resumes_from_the_store(squad: Squad) -> None:
-    task_id = _inject(squad, 180.0, 120.0)
+def _wait_for_worker(squad: Squad, task_id: str) -> str:
+    """The vehicle that runs ``task_id``, once one does."""
     found: list[str] = []
 
     def someone_works_it() -> bool:
@@ -85,7 +80,17 @@ def test_sigkill_mid_task_then_restart_resumes_from_the_store(squad: Squad) -> N
         return worker is not None
 
     squad.wait_for(someone_works_it, 60, f"a vehicle running {task_id}")
-    victim = found[-1]
+    return found[-1]
+
+
+def _done_by_a_vehicle(squad: Squad, task_id: str) -> bool:
+    states = squad.task_states(task_id)
+    return any(states[v] == "done" for v in VEHICLES)
+
+
+def test_sigkill_mid_task_then_restart_resumes_from_the_store(squad: Squad) -> None:
+    task_id = _inject(squad, 180.0, 120.0)
+    victim = _wait_for_worker(squad, task_id)
     squad.kill(victim)  # SIGKILL: no clean close, the store is as the last commit left it
     assert squad.procs[victim].returncode == -9
     squad.restart(victim)
@@ -189,16 +194,7 @@ def test_a_cut_mavlink_link_fails_the_task_with_a_reason_and_it_is_still_done(
     squad: Squad,
 ) -> None:
     task_id = _inject(squad, 220.0, 150.0)
-    found: list[str] = []
-
-    def someone_works_it() -> bool:
-        worker = _worker(squad, task_id)
-        if worker is not None:
-            found.append(worker)
-        return worker is not None
-
-    squad.wait_for(someone_works_it, 60, f"a vehicle running {task_id}")
-    victim = found[-1]
+    victim = _wait_for_worker(squad, task_id)
     now_s = squad.mission_s()
     runner = _plan(squad, Fault("cut", now_s, now_s + 400.0, victim))
     failures: list[dict[str, Any]] = []
