@@ -44,9 +44,12 @@ _ALLOCATION_PERIOD_S = 10.0
 """How often each agent's allocator decides (``allocator.period_s``)."""
 
 _OUTCOMES = frozenset({"done", "failed", "abandoned", "cancelled"})
-_REANNOUNCE_TIMES = 5
-"""An announced task or outcome goes out this many times in all (again after 1, 2, 4, 8 status
-periods: the repeats span 15 periods, longer than a drop burst the soak draws)."""
+_REANNOUNCE_TIMES = 4
+_REANNOUNCE_GROWTH = 3
+"""An announced task or outcome goes out this many times in all: again 1, 3 and 9 status periods
+apart, so that the repeats span 13 periods (longer than a drop burst the soak draws) for the
+bytes of 4 sends (a fifth would cost ~1 B per instance per minute, over the 30 B budget)."""
+_REANNOUNCE_SPAN_PERIODS = sum(_REANNOUNCE_GROWTH**k for k in range(_REANNOUNCE_TIMES - 1))
 
 _COUNTER_RESERVE = 64
 """Frame counters are persisted in blocks: a restart skips at most this many, never reuses one."""
@@ -318,7 +321,7 @@ class Application:
                 continue
             out.append((key, message))
             self._reannounce[(key, task_id)] = (
-                now_s + self.config.status_period_s * 2**count,
+                now_s + self.config.status_period_s * _REANNOUNCE_GROWTH**count,
                 count + 1,
             )
         return out
@@ -353,7 +356,7 @@ class Application:
         if before is not None and any(c.cause == "revived" for c in changes[:1]):
             # it may have missed, before it fell silent, the last repeats of what was said
             # shortly before: catch it up on everything whose repeats were not over by then
-            horizon_s = self.config.status_period_s * 2**_REANNOUNCE_TIMES
+            horizon_s = self.config.status_period_s * (_REANNOUNCE_SPAN_PERIODS + 1)
             self._catch_up(before.last_heard_s - horizon_s, now_s)
         events = self._collaborator_events(changes)
         self.coalition.on_heard(source, now_s)

@@ -69,18 +69,28 @@ def _worker(squad: Squad, task_id: str) -> str | None:
     return None
 
 
-def _wait_for_worker(squad: Squad, task_id: str) -> str:
-    """The vehicle that runs ``task_id``, once one does."""
-    found: list[str] = []
+def _listed(squad: Squad, instance: str, task_id: str) -> dict[str, Any] | None:
+    """The task as ``instance`` holds it (state, vehicle, ...), if it knows it."""
+    tasks = squad.rpc(instance, "tasks.list", timeout_s=1.0) or []
+    return next((t for t in tasks if t["id"] == task_id), None)
 
-    def someone_works_it() -> bool:
-        worker = _worker(squad, task_id)
-        if worker is not None:
-            found.append(worker)
-        return worker is not None
 
-    squad.wait_for(someone_works_it, 60, f"a vehicle running {task_id}")
-    return found[-1]
+def _wait_for_holder(squad: Squad, tasks: list[str]) -> tuple[str, str]:
+    """A vehicle and the task it holds, once it runs it and the topside has heard it holds it
+    (two vehicles may start one task at once; one yields it within a few seconds)."""
+    held: list[tuple[str, str]] = []
+
+    def the_squad_knows_a_claim() -> bool:
+        for task_id in tasks:
+            worker = _worker(squad, task_id)
+            task = None if worker is None else _listed(squad, "topside", task_id)
+            if worker and task and task["state"] == "active" and task["vehicle"] == NODES[worker]:
+                held.append((worker, task_id))
+                return True
+        return False
+
+    squad.wait_for(the_squad_knows_a_claim, 60, "a task held by a vehicle, known at the topside")
+    return held[-1]
 
 
 def _done_by_a_vehicle(squad: Squad, task_id: str) -> bool:
@@ -90,7 +100,7 @@ def _done_by_a_vehicle(squad: Squad, task_id: str) -> bool:
 
 def test_sigkill_mid_task_then_restart_resumes_from_the_store(squad: Squad) -> None:
     task_id = _inject(squad, 180.0, 120.0)
-    victim = _wait_for_worker(squad, task_id)
+    victim, _ = _wait_for_holder(squad, [task_id])
     squad.kill(victim)  # SIGKILL: no clean close, the store is as the last commit left it
     assert squad.procs[victim].returncode == -9
     squad.restart(victim)
@@ -133,28 +143,9 @@ def _plan(squad: Squad, *faults: Fault) -> FaultRunner:
     return runner
 
 
-def _listed(squad: Squad, instance: str, task_id: str) -> dict[str, Any] | None:
-    """The task as ``instance`` holds it (state, vehicle, ...), if it knows it."""
-    tasks = squad.rpc(instance, "tasks.list", timeout_s=1.0) or []
-    return next((t for t in tasks if t["id"] == task_id), None)
-
-
 def test_killed_for_good_mid_task_the_task_is_taken_over(squad: Squad) -> None:
     tasks = [_inject(squad, 350.0, 250.0), _inject(squad, 380.0, 20.0)]  # minutes of travel
-    held: list[tuple[str, str]] = []
-
-    def the_squad_knows_a_claim() -> bool:
-        # a vehicle runs a task and the topside has heard that it holds it
-        for task_id in tasks:
-            worker = _worker(squad, task_id)
-            task = None if worker is None else _listed(squad, "topside", task_id)
-            if worker and task and task["state"] == "active" and task["vehicle"] == NODES[worker]:
-                held.append((worker, task_id))
-                return True
-        return False
-
-    squad.wait_for(the_squad_knows_a_claim, 60, "a task held by a vehicle, known at the topside")
-    victim, orphan = held[-1]
+    victim, orphan = _wait_for_holder(squad, tasks)
     runner = _plan(squad, Fault("kill", squad.mission_s(), None, victim))
     squad.check()
     assert runner.done and squad.procs[victim].returncode == -9
@@ -194,7 +185,7 @@ def test_a_cut_mavlink_link_fails_the_task_with_a_reason_and_it_is_still_done(
     squad: Squad,
 ) -> None:
     task_id = _inject(squad, 220.0, 150.0)
-    victim = _wait_for_worker(squad, task_id)
+    victim, _ = _wait_for_holder(squad, [task_id])  # not one that yields it a moment later
     now_s = squad.mission_s()
     runner = _plan(squad, Fault("cut", now_s, now_s + 400.0, victim))
     failures: list[dict[str, Any]] = []
