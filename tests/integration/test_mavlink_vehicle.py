@@ -549,6 +549,11 @@ def test_mavsdk_flies_a_mission_over_udp() -> None:
                         return
 
             await asyncio.wait_for(follow(), timeout=40.0)
+            # "finished" comes with the next MISSION_CURRENT (its state), after the last progress
+            for _ in range(50):
+                if await mission.is_mission_finished():
+                    break
+                await asyncio.sleep(0.1)
             assert await mission.is_mission_finished()
             moved = await telemetry.position()
             assert abs(moved.latitude_deg - LAT0) > 1e-5 or abs(moved.longitude_deg - LON0) > 1e-5
