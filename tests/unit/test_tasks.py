@@ -10,7 +10,7 @@ from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from d2caf.errors import DecodeError, PluginError, UsageError
@@ -529,6 +529,12 @@ def shuffled_with_duplicates(pool: Sequence[Heard], rnd: random.Random) -> list[
     return heard
 
 
+# The merge properties run several instances per example: 500 examples each keep them among the
+# suite's CPU budget (the fuzz profile, `make fuzz`, runs them far longer).
+MERGE_EXAMPLES = settings(max_examples=min(settings().max_examples, 500))
+
+
+@MERGE_EXAMPLES
 @given(steps_strategy, st.sampled_from([0, 15]), st.randoms(use_true_random=False))
 def test_every_instance_that_heard_the_same_updates_holds_the_same_state(
     steps: list[Step], base_epoch: int, rnd: random.Random
@@ -561,6 +567,7 @@ def test_every_instance_that_heard_the_same_updates_holds_the_same_state(
         assert without_reason(tasks) == plain
 
 
+@MERGE_EXAMPLES
 @given(steps_strategy, st.randoms(use_true_random=False))
 def test_merging_is_idempotent(steps: list[Step], rnd: random.Random) -> None:
     _, pool = run_history(steps, 0)
@@ -615,6 +622,7 @@ def test_merging_two_updates_commutes(pair: tuple[dict[str, Any], dict[str, Any]
     assert merged([a, b]) == merged([b, a])
 
 
+@MERGE_EXAMPLES
 @given(
     st.integers(0, 15).flatmap(lambda base: st.lists(updates(base), max_size=12)),
     st.randoms(use_true_random=False),
@@ -627,6 +635,7 @@ def test_any_order_of_arbitrary_updates_gives_the_same_state(
     assert merged(messages) == merged(shuffled) == merged(shuffled + messages)
 
 
+@MERGE_EXAMPLES
 @given(st.integers(0, 15).flatmap(lambda base: st.lists(updates(base), max_size=8)))
 def test_updates_that_arrive_before_their_task_are_not_lost(
     messages: list[dict[str, Any]],

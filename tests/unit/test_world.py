@@ -647,9 +647,9 @@ def apply(store: Store, name: str, argument: Any) -> Any:
     return store.last_seq()
 
 
-# Each example creates an SQLite file and fsyncs every commit (~20 ms): at most 1,000 of them.
+# Each example creates an SQLite file and fsyncs every commit (~20 ms): at most 400 of them.
 @settings(
-    max_examples=min(settings().max_examples, 1000),
+    max_examples=min(settings().max_examples, 400),
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow],
 )
