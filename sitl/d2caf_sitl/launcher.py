@@ -992,18 +992,10 @@ def run_ccl_vehicle(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m d2caf_sitl.launcher", description="A d2caf squad as OS processes."
+        prog="python -m d2caf_sitl.launcher",
+        description="The children of a d2caf squad (d2caf squad runs the squad itself).",
     )
     commands = parser.add_subparsers(dest="command", required=True)
-    squad = commands.add_parser("squad", help="run a scenario as processes")
-    squad.add_argument("scenario", nargs="?")
-    squad.add_argument("--time-scale", type=float, default=1.0)
-    squad.add_argument("--duration", type=float, help="mission seconds")
-    squad.add_argument("--report")
-    squad.add_argument("--workdir")
-    squad.add_argument("--restart", action="store_true", help="restart children that die")
-    squad.add_argument("--netns", action="store_true", help="in a loopback-only net namespace")
-    squad.add_argument("--fault", action="append", default=[], help="key=value,... (repeatable)")
     instance = commands.add_parser("instance", help="d2caf run on the squad's scaled clock")
     instance.add_argument("config")
     instance.add_argument("--time-scale", type=float, required=True)
@@ -1019,29 +1011,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "instance":
             return run_scaled_instance(args.config, args.time_scale, args.epoch)
-        if args.command == "ccl-vehicle":
-            return run_ccl_vehicle(args)
-        return run_squad(
-            args.scenario,
-            time_scale=args.time_scale,
-            duration_s=args.duration,
-            report_path=args.report,
-            workdir=args.workdir,
-            restart=args.restart,
-            netns=args.netns,
-            faults=args.fault,
-        )
+        return run_ccl_vehicle(args)
     except D2cafError as exc:
         print(f"squad: error: {exc}", file=sys.stderr)
         return 1
 
 
 def _in_netns(argv: list[str]) -> int:
-    """Run this launcher again inside ``unshare -rn`` with loopback up and multicast on it."""
+    """Run ``d2caf squad`` again inside ``unshare -rn`` with loopback up and multicast on it."""
     if shutil.which("unshare") is None:
         raise ConfigError("--netns: unshare (util-linux) is not installed")
     script = "ip link set lo up && ip route add 224.0.0.0/4 dev lo && exec " + " ".join(
-        f"'{a}'" for a in [_PY, "-m", "d2caf_sitl.launcher", *argv]
+        f"'{a}'" for a in [_PY, "-m", "d2caf", *argv]
     )
     return subprocess.call(["unshare", "-rn", "sh", "-c", script])
 
