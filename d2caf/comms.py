@@ -24,9 +24,22 @@ from d2caf.link.frames import BROADCAST, FrameCodec, ParsedFrame
 from d2caf.link.queue import OutgoingQueues, Reason, Selection
 from d2caf.transport import Transport
 
-__all__ = ["CommunicationsManager", "DataStream", "MinuteStats", "StepReport", "StreamStats"]
+__all__ = [
+    "FOREIGN_REASONS",
+    "CommunicationsManager",
+    "DataStream",
+    "MinuteStats",
+    "StepReport",
+    "StreamStats",
+]
 
 _MINUTES_KEPT = 120
+
+FOREIGN_REASONS = frozenset({"crc"})
+"""Refusals that mark a frame of another protocol on a shared medium rather than a bad d2caf
+frame: the transports deliver whole frames (a modem checks its own CRC, IP links are reliable),
+so a frame whose d2caf CRC does not match was not framed by d2caf (a CCL vehicle's, say). They
+are counted (``frames_refused`` by reason and ``frames_foreign``), not reported as refusals."""
 
 
 @dataclass
@@ -52,6 +65,8 @@ class StreamStats:
     frames_refused: Counter[str] = field(default_factory=Counter)
     frames_lost: int = 0
     """Frames of peers never heard: gaps in their frame counters."""
+    frames_foreign: int = 0
+    """Frames of another protocol heard on the medium (refusals in :data:`FOREIGN_REASONS`)."""
     send_errors: int = 0
     minutes: dict[int, MinuteStats] = field(default_factory=dict)
 
@@ -80,6 +95,7 @@ class StreamStats:
             "messages_received": self.messages_received,
             "frames_refused": dict(self.frames_refused),
             "frames_lost": self.frames_lost,
+            "frames_foreign": self.frames_foreign,
             "send_errors": self.send_errors,
             "per_minute": {str(m): vars(s) for m, s in sorted(self.minutes.items())},
         }
@@ -93,6 +109,8 @@ class StepReport:
     """``(stream, source instance, key, message)`` delivered to subscribers."""
     refused: list[tuple[str, str]] = field(default_factory=list)
     """``(stream, reason text)`` of frames refused."""
+    foreign: list[tuple[str, str]] = field(default_factory=list)
+    """``(stream, reason text)`` of frames of another protocol (:data:`FOREIGN_REASONS`)."""
     sent: list[tuple[str, int, int]] = field(default_factory=list)
     """``(stream, frame counter, bytes)`` of frames sent."""
     unsent: dict[str, dict[int, Reason]] = field(default_factory=dict)
@@ -226,7 +244,11 @@ class CommunicationsManager:
                 parsed = stream.frames.parse(received.data)
             except FrameError as exc:
                 stats.frames_refused[exc.reason] += 1
-                report.refused.append((stream.name, str(exc)))
+                if exc.reason in FOREIGN_REASONS:
+                    stats.frames_foreign += 1
+                    report.foreign.append((stream.name, str(exc)))
+                else:
+                    report.refused.append((stream.name, str(exc)))
                 continue
             header = parsed.header
             if header.source == self.local_id:

@@ -3,7 +3,8 @@
 
 An instance's log (``d2caf run``) and the simulator's event log name their events; the level of
 an event says how much it matters to someone watching: ``recorded`` and ``frame_sent`` are the
-instance's bookkeeping (``debug``), a refused frame is a ``warning``, a fault of the plan a
+instance's bookkeeping (``debug``), so is a frame of another protocol heard on a shared medium
+(``frame_foreign``, a CCL vehicle's on the channel, say), a refused frame is a ``warning``, a fault of the plan a
 ``warning``, an ``error`` an error, the rest (tasks, contacts, start and stop) ``info``.
 """
 
@@ -19,6 +20,7 @@ _EVENT_LEVELS: dict[str, str] = {
     "recorded": "debug",
     "frame_sent": "debug",
     "frame_refused": "warning",
+    "frame_foreign": "debug",
     "error": "error",
     # the simulator's event log (d2caf_sitl.kernel)
     "position": "debug",

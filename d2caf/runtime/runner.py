@@ -18,7 +18,7 @@ import time
 from collections.abc import Callable
 from typing import Any, TextIO
 
-from d2caf.app import Application
+from d2caf.app import Application, AppReport
 from d2caf.errors import D2cafError
 from d2caf.log_levels import event_level, level_number
 from d2caf.operator import OperatorService
@@ -103,14 +103,7 @@ async def run_instance(
                     rpc.poll(now)
                 except D2cafError as exc:  # a socket error must not stop the instance
                     log("error", detail=f"rpc: {exc}")
-            for seq in report.recorded:
-                log("recorded", seq=seq)
-            for stream, counter, nbytes in report.link.sent:
-                log("frame_sent", stream=stream, counter=counter, bytes=nbytes)
-            for stream, reason in report.link.refused:
-                log("frame_refused", stream=stream, reason=reason)
-            for error in report.errors:
-                log("error", detail=error)
+            _log_step(log, report)
             links.maybe_record(now)
             wait_s = min(_POLL_S, max(0.0, app.next_wakeup_s(now) - clock()))
             with contextlib.suppress(TimeoutError):  # the usual case: time to step again
@@ -121,6 +114,19 @@ async def run_instance(
         links.record(clock())
         app.close(clock())
         log("stopped", instance=app.id)
+
+
+def _log_step(log: JsonLog, report: AppReport) -> None:
+    for seq in report.recorded:
+        log("recorded", seq=seq)
+    for stream, counter, nbytes in report.link.sent:
+        log("frame_sent", stream=stream, counter=counter, bytes=nbytes)
+    for stream, reason in report.link.refused:
+        log("frame_refused", stream=stream, reason=reason)
+    for stream, reason in report.link.foreign:  # another protocol on a shared medium
+        log("frame_foreign", stream=stream, reason=reason)
+    for error in report.errors:
+        log("error", detail=error)
 
 
 class _LinkRecorder:

@@ -11,6 +11,7 @@ from d2caf.comms import CommunicationsManager, DataStream
 from d2caf.errors import EncodeError, PluginError
 from d2caf.link.frames import FrameCodec, FrameConfig
 from d2caf.link.queue import OutgoingQueues, QueuePolicy, Reason
+from d2caf.log_levels import event_level
 from d2caf.transport import IdealMedium, Medium, MediumHub
 from d2caf_codecs.compact import message_set_from_text
 from d2caf_codecs.sets import d2caf_message_set
@@ -254,3 +255,16 @@ def test_a_message_that_cannot_be_encoded_is_refused_at_send_time() -> None:
     assert len(a.stream.queues) == 0
     with pytest.raises(PluginError, match=r"ccl\.MDAT_STATE"):
         a.manager.send("ccl.MDAT_STATE", {}, now_s=0.0)
+
+
+def test_a_frame_of_another_protocol_is_counted_as_foreign_not_refused() -> None:
+    hub = MediumHub(IdealMedium())
+    b = Instance(hub, 2)
+    other = hub.transport(17)  # a CCL vehicle's modem on the same channel
+    other.send(bytes([0x0E]) + bytes(range(31)), 0.0)  # a 32-byte CCL MDAT_STATE-like frame
+    report = b.manager.step(0.0)
+    stats = b.manager.stats()["acoustic"]
+    assert report.refused == [] and b.heard == []
+    assert len(report.foreign) == 1 and "crc" in report.foreign[0][1]
+    assert stats.frames_foreign == 1 and stats.frames_refused["crc"] == 1
+    assert event_level("frame_foreign") == "debug"  # a shared medium is not an error
