@@ -68,6 +68,8 @@ class StreamStats:
     frames_foreign: int = 0
     """Frames of another protocol heard on the medium (refusals in :data:`FOREIGN_REASONS`)."""
     send_errors: int = 0
+    subscriber_errors: int = 0
+    """Exceptions raised by subscribers of the messages received (each also in the step report)."""
     minutes: dict[int, MinuteStats] = field(default_factory=dict)
 
     def minute(self, now_s: float) -> MinuteStats:
@@ -97,6 +99,7 @@ class StreamStats:
             "frames_lost": self.frames_lost,
             "frames_foreign": self.frames_foreign,
             "send_errors": self.send_errors,
+            "subscriber_errors": self.subscriber_errors,
             "per_minute": {str(m): vars(s) for m, s in sorted(self.minutes.items())},
         }
 
@@ -116,6 +119,7 @@ class StepReport:
     unsent: dict[str, dict[int, Reason]] = field(default_factory=dict)
     """Per stream: why each queued message stayed queued."""
     subscriber_errors: list[BaseException] = field(default_factory=list)
+    """What subscribers raised (the other subscribers and messages were served all the same)."""
 
 
 class DataStream:
@@ -265,6 +269,7 @@ class CommunicationsManager:
                 try:
                     self.registry.publish(key, message)
                 except ExceptionGroup as group:
+                    stats.subscriber_errors += len(group.exceptions)
                     report.subscriber_errors.extend(group.exceptions)
 
     def _send(self, stream: DataStream, now_s: float, report: StepReport) -> None:

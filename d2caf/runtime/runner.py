@@ -127,6 +127,8 @@ def _log_step(log: JsonLog, report: AppReport) -> None:
         log("frame_foreign", stream=stream, reason=reason)
     for error in report.errors:
         log("error", detail=error)
+    for exc in report.link.subscriber_errors:
+        log("error", detail=f"a subscriber failed: {exc!r}")
 
 
 class _LinkRecorder:

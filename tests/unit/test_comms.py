@@ -268,3 +268,20 @@ def test_a_frame_of_another_protocol_is_counted_as_foreign_not_refused() -> None
     assert len(report.foreign) == 1 and "crc" in report.foreign[0][1]
     assert stats.frames_foreign == 1 and stats.frames_refused["crc"] == 1
     assert event_level("frame_foreign") == "debug"  # a shared medium is not an error
+
+
+def test_a_subscriber_that_raises_is_counted_and_reported_and_the_others_still_hear() -> None:
+    hub = MediumHub(IdealMedium())
+    a, b = Instance(hub, 1), Instance(hub, 2)
+
+    def broken(key: str, message: Any) -> None:
+        raise RuntimeError(f"cannot take {key}")
+
+    b.registry.subscribe("d2caf.Status", broken)
+    a.manager.send("d2caf.Status", status(1), now_s=0.0)
+    a.manager.step(0.0)
+    report = b.manager.step(0.0)
+    assert [str(e) for e in report.subscriber_errors] == ["cannot take d2caf.Status"]
+    assert len(b.heard) == 1  # the subscriber before it was served
+    assert b.manager.stats()["acoustic"].subscriber_errors == 1
+    assert b.manager.stats()["acoustic"].as_dict()["subscriber_errors"] == 1
