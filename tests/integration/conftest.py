@@ -1,4 +1,5 @@
-"""Fixtures of the integration tests: network namespaces, free UDP ports, the MAVLink stub."""
+"""Fixtures of the integration tests: network namespaces, free UDP ports, the MAVLink stub, a
+d2caf run serving JSON-RPC, the page tests' browser."""
 
 from __future__ import annotations
 
@@ -9,15 +10,19 @@ import signal
 import socket
 import subprocess
 import sys
-from collections.abc import Callable, Iterator
+import tempfile
+from collections.abc import AsyncIterator, Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pytest
 import yaml
 
 from d2caf.rpc import RpcClient
+
+if TYPE_CHECKING:
+    from playwright.async_api import BrowserContext, Page
 
 STOP_TIMEOUT_S = 30.0  # generous: a loaded machine is slow to schedule a stopping process
 
@@ -153,3 +158,58 @@ def _free_tcp_port() -> int:
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         return int(probe.getsockname()[1])
+
+
+# -- the browser of the page tests ---------------------------------------------------------------
+CHROMIUM = Path(os.environ.get("D2CAF_CHROMIUM", "/usr/bin/chromium"))
+# what this machine's closed network needs: no background connections, no first-run work
+CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync")  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Chromium:
+    """Debian's chromium, headless, driven by Playwright (whose own browser download is not
+    used); each :meth:`context` starts it on a new, empty profile and closes it at the end."""
+
+    executable: str
+    profile_root: Path
+
+    @contextlib.asynccontextmanager
+    async def context(
+        self, *, viewport: tuple[int, int] = (1400, 900), args: Iterable[str] = ()
+    ) -> AsyncIterator[BrowserContext]:
+        from playwright.async_api import async_playwright
+
+        profile = Path(tempfile.mkdtemp(prefix="profile-", dir=self.profile_root))
+        async with async_playwright() as playwright:
+            context = await playwright.chromium.launch_persistent_context(
+                str(profile),
+                executable_path=self.executable,
+                headless=True,
+                args=[*CHROMIUM_FLAGS, *args],
+                viewport={"width": viewport[0], "height": viewport[1]},
+            )
+            try:
+                yield context
+            finally:
+                await context.close()
+
+    @staticmethod
+    def page_errors(page: Page) -> list[str]:
+        """The script errors of ``page`` from now on (a page test ends asserting none came)."""
+        errors: list[str] = []
+        page.on("pageerror", lambda error: errors.append(str(error)))
+        return errors
+
+
+@pytest.fixture
+def chromium(tmp_path: Path) -> Chromium:
+    """The page tests' browser. A missing browser fails the test and says how to install it
+    (``apt-get install -y chromium``, ``make browser``, or ``D2CAF_CHROMIUM=/path/to/chromium``)."""
+    if not CHROMIUM.is_file():
+        pytest.fail(
+            f"{CHROMIUM} is missing: the browser tests need Debian's chromium "
+            "(`apt-get install -y chromium` or `make browser`; D2CAF_CHROMIUM=/path/to/chromium)"
+        )
+    return Chromium(str(CHROMIUM), tmp_path)

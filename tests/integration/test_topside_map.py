@@ -1,5 +1,5 @@
-"""The operator's map in a real browser (Debian's chromium through Playwright, as in
-``test_topside_web.py``): zoom with the wheel, pan by dragging, fit to the squad, the scale bar
+"""The operator's map in a real browser (Debian's chromium through Playwright: the ``chromium``
+fixture of ``conftest.py``): zoom with the wheel, pan by dragging, fit to the squad, the scale bar
 and the north arrow, a vehicle selected into its panel, names in every table, and vehicles whose
 reports are stale or lost marked on the map (each differently). The squad is a fixed picture
 (the server's ``extra``: three vehicles, one of them a gateway's detached vehicle, their
@@ -9,12 +9,10 @@ collaborators' liveness), so that what the page must show is known. Screenshots 
 from __future__ import annotations
 
 import asyncio
-import os
 from pathlib import Path
 from typing import Any
 
-import pytest
-from playwright.async_api import Page, async_playwright, expect
+from playwright.async_api import Page, expect
 
 from d2caf.app import Application
 from d2caf.config import parse_config
@@ -24,9 +22,6 @@ from d2caf.topside.server import Background
 from d2caf.transport import IdealMedium, MediumHub
 from d2caf_sitl.plot import sea_chart
 
-CHROMIUM = Path(os.environ.get("D2CAF_CHROMIUM", "/usr/bin/chromium"))
-CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]  # fmt: skip
 EXPECT_MS = 15_000
 
 DOCS_IMG = Path(__file__).resolve().parents[2] / "docs" / "img"
@@ -56,12 +51,6 @@ VEHICLES.append(
      "speed_mps": None, "depth_m": None, "energy_wh": None, "adapter": "mavlink",
      "d2caf": "onboard", "task": None, "track": []}
 )  # fmt: skip
-
-
-def chromium() -> str:
-    if not CHROMIUM.is_file():
-        pytest.fail(f"{CHROMIUM} is missing: `make browser` (or D2CAF_CHROMIUM=/path/to/chromium)")
-    return str(CHROMIUM)
 
 
 def topside_instance() -> Application:
@@ -286,7 +275,7 @@ async def names_everywhere(page: Page) -> None:
     )
 
 
-def test_the_map_zooms_pans_selects_and_marks_stale_vehicles(tmp_path: Path) -> None:
+def test_the_map_zooms_pans_selects_and_marks_stale_vehicles(tmp_path: Path, chromium: Any) -> None:
     app = topside_instance()
     service = OperatorService(app)
     chart = tmp_path / "chart.png"
@@ -303,18 +292,11 @@ def test_the_map_zooms_pans_selects_and_marks_stale_vehicles(tmp_path: Path) -> 
     async def scenario() -> None:
         await server.start()
         try:
-            async with async_playwright() as playwright:
-                browser = await playwright.chromium.launch(
-                    executable_path=chromium(), args=CHROMIUM_FLAGS
-                )
-                page = await browser.new_page()
-                errors: list[str] = []
-                page.on("pageerror", lambda error: errors.append(str(error)))
-                try:
-                    await drive(page, server, service)
-                finally:
-                    await browser.close()
-                assert errors == [], errors
+            async with chromium.context() as context:
+                page = await context.new_page()
+                errors = chromium.page_errors(page)
+                await drive(page, server, service)
+            assert errors == [], errors
         finally:
             await server.stop()
             app.close()

@@ -6,22 +6,20 @@ with the TopsideServer of its gateway; the browser loads the page, sees every ve
 the world model of every instance of the squad; the page's button cancels it.
 
 Needs ``/usr/bin/chromium`` (``apt-get install -y chromium``; ``D2CAF_CHROMIUM`` names another
-binary) and the ``playwright`` package (the dev extras); Playwright's own browser download is
-not used.
+binary) and the ``playwright`` package (the dev extras): the ``chromium`` fixture of
+``conftest.py`` starts it; Playwright's own browser download is not used.
 """
 
 from __future__ import annotations
 
 import asyncio
-import os
 import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import pytest
 from aiohttp import web
-from playwright.async_api import BrowserContext, Locator, Page, async_playwright, expect
+from playwright.async_api import BrowserContext, Locator, Page, expect
 
 from d2caf.app import Application
 from d2caf.config import parse_config
@@ -33,31 +31,10 @@ from d2caf_sitl.scenario import load_default_scenario
 from d2caf_sitl.squad import SquadSimulation
 from d2caf_sitl.topside import PacedSquad, serve_simulation_async, topside_app
 
-CHROMIUM = Path(os.environ.get("D2CAF_CHROMIUM", "/usr/bin/chromium"))
-# what this machine's closed network needs: no background connections, no first-run work
-CHROMIUM_FLAGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 PACE = 100.0
 PROPAGATION_S = 1800.0
 """Simulated time the squad gets to hear of a change (the acoustic TDMA cycle is 25 s)."""
 EXPECT_MS = 15_000
-
-
-def chromium() -> str:
-    if not CHROMIUM.is_file():
-        pytest.fail(
-            f"{CHROMIUM} is missing: the browser test needs Debian's chromium "
-            "(`apt-get install -y chromium`, or D2CAF_CHROMIUM=/path/to/chromium)"
-        )
-    return str(CHROMIUM)
 
 
 def _state(tasks: TaskManager | None, task_id: TaskId) -> TaskState | None:
@@ -202,7 +179,7 @@ async def _check_the_tables(
     assert shot.stat().st_size > 10_000
 
 
-async def scenario(tmp_path: Path) -> None:
+async def scenario(tmp_path: Path, chromium: Any) -> None:
     squad = SquadSimulation(load_default_scenario(), seed=1)
     stop = asyncio.Event()
     ready: dict[str, Any] = {}
@@ -219,27 +196,18 @@ async def scenario(tmp_path: Path) -> None:
         await asyncio.wait_for(started.wait(), timeout=30)
         server, paced = ready["server"], ready["paced"]
         assert server.host == "127.0.0.1"
-        async with async_playwright() as playwright:
-            context = await playwright.chromium.launch_persistent_context(
-                str(tmp_path / "profile"),  # a new, empty profile
-                executable_path=chromium(),
-                headless=True,
-                args=CHROMIUM_FLAGS,
-                viewport={"width": 1400, "height": 900},
-            )
-            try:
-                await browse(context, server, paced, squad, tmp_path)
-            finally:
-                await context.close()
+        async with chromium.context(viewport=(1400, 900)) as context:
+            await browse(context, server, paced, squad, tmp_path)
     finally:
         stop.set()
         run = await asyncio.wait_for(running, timeout=30)
     assert run.sim_time_s > 0
 
 
-def test_the_page_shows_the_squad_injects_by_clicking_and_cancels(tmp_path: Path) -> None:
-    chromium()  # a missing browser is a failure that says how to install it
-    asyncio.run(scenario(tmp_path))
+def test_the_page_shows_the_squad_injects_by_clicking_and_cancels(
+    tmp_path: Path, chromium: Any
+) -> None:
+    asyncio.run(scenario(tmp_path, chromium))  # a missing browser fails, saying how to install it
 
 
 # -- another origin on the same machine (issue 16 point 1) ---------------------------------------
@@ -402,25 +370,15 @@ async def read_only(context: BrowserContext, service: OperatorService, victim: s
         await server.stop()
 
 
-async def attack(tmp_path: Path) -> None:
+async def attack(chromium: Any) -> None:
     app = topside_instance()
     try:
-        async with async_playwright() as playwright:
-            context = await playwright.chromium.launch_persistent_context(
-                str(tmp_path / "profile"),
-                executable_path=chromium(),
-                headless=True,
-                args=[*CHROMIUM_FLAGS, "--host-resolver-rules=MAP rebound.test 127.0.0.1"],
-                viewport={"width": 1200, "height": 800},
-            )
-            try:
-                await defend(context, app)
-            finally:
-                await context.close()
+        rebound = "--host-resolver-rules=MAP rebound.test 127.0.0.1"
+        async with chromium.context(viewport=(1200, 800), args=[rebound]) as context:
+            await defend(context, app)
     finally:
         app.close()
 
 
-def test_a_page_of_another_origin_can_neither_write_nor_read(tmp_path: Path) -> None:
-    chromium()
-    asyncio.run(attack(tmp_path))
+def test_a_page_of_another_origin_can_neither_write_nor_read(chromium: Any) -> None:
+    asyncio.run(attack(chromium))
