@@ -129,9 +129,32 @@ class StoreHistory:
                     "energy_pct": last.get("energy_pct"),
                     "liveness": last.get("liveness"),
                     "current_task": _task_of(last.get("current_task")),
+                    "link": self.peer_link(ident),
                 }
             )
         return rows
+
+    def peer_link(self, member: str) -> dict[str, Any] | None:
+        """The link to a squad member as the links' last statistics tell it: the frames heard
+        and lost of its own frames, else of the instance whose frames carried it (``via``)."""
+        own: list[Mapping[str, Any]] = []
+        carried: list[tuple[str, Mapping[str, Any]]] = []
+        for history in self.links.values():
+            peers = history[-1][1].get("peers")
+            for source, peer in (peers if isinstance(peers, Mapping) else {}).items():
+                if not isinstance(peer, Mapping):
+                    continue
+                if source == member:
+                    own.append(peer)
+                elif member.isdigit() and int(member) in (peer.get("senders") or ()):
+                    carried.append((source, peer))
+        chosen = own or [peer for _, peer in carried]
+        if not chosen:
+            return None
+        heard = sum(int(p.get("frames_heard") or 0) for p in chosen)
+        lost = sum(int(p.get("frames_lost") or 0) for p in chosen)
+        via = None if own else ", ".join(sorted({source for source, _ in carried}))
+        return {"frames_heard": heard, "frames_lost": lost, "via": via}
 
     def link_rows(self) -> list[dict[str, Any]]:
         rows = []
@@ -290,7 +313,7 @@ def _collaborators_table(history: StoreHistory) -> Table:
     table = _table(
         "collaborators",
         ["id", "first heard s", "last heard s", "messages", "reports", "last east, north m",
-         "energy", "liveness", "task"],
+         "energy", "liveness", "task", "frames lost"],
     )  # fmt: skip
     for row in history.collaborator_rows():
         table.add_row(
@@ -303,8 +326,18 @@ def _collaborators_table(history: StoreHistory) -> Table:
             f"{_cell(row['energy_pct'])} %",
             _cell(row["liveness"]),
             _cell(row["current_task"]),
+            _lost_text(row["link"]),
         )
     return table
+
+
+def _lost_text(link: Mapping[str, Any] | None) -> str:
+    """``lost/sent`` of a member's frames (its gateway's, ``via``), as the page shows them."""
+    if link is None:
+        return "-"
+    sent = link["frames_heard"] + link["frames_lost"]
+    text = f"{link['frames_lost']}/{sent}"
+    return text if link["via"] is None else f"{text} via {link['via']}"
 
 
 def _links_table(history: StoreHistory) -> Table:

@@ -29,6 +29,7 @@ __all__ = [
     "CommunicationsManager",
     "DataStream",
     "MinuteStats",
+    "PeerStats",
     "StepReport",
     "StreamStats",
 ]
@@ -53,6 +54,32 @@ class MinuteStats:
 
 
 @dataclass
+class PeerStats:
+    """The frames of one source instance heard on one stream, and those of its never heard.
+
+    ``frames_lost`` counts the gaps in the source's frame counters (every frame it built counts,
+    whoever it was addressed to): a loss is seen once a later frame of the source arrives."""
+
+    frames_heard: int = 0
+    frames_lost: int = 0
+    last_heard_s: float | None = None
+    """When the last frame of the source arrived (the receiver's clock, seconds)."""
+    last_counter: int | None = None
+    """The highest frame counter heard from the source."""
+    senders: set[int] = field(default_factory=set)
+    """The ``sender`` ids its messages named: its vehicle, a gateway's detached vehicle."""
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "frames_heard": self.frames_heard,
+            "frames_lost": self.frames_lost,
+            "last_heard_s": self.last_heard_s,
+            "last_counter": self.last_counter,
+            "senders": sorted(self.senders),
+        }
+
+
+@dataclass
 class StreamStats:
     """What one stream sent, received, refused and lost; totals and per minute."""
 
@@ -70,6 +97,8 @@ class StreamStats:
     send_errors: int = 0
     subscriber_errors: int = 0
     """Exceptions raised by subscribers of the messages received (each also in the step report)."""
+    peers: dict[int, PeerStats] = field(default_factory=dict)
+    """Per source instance heard: its frames heard and lost, and when last heard."""
     minutes: dict[int, MinuteStats] = field(default_factory=dict)
 
     def minute(self, now_s: float) -> MinuteStats:
@@ -100,6 +129,7 @@ class StreamStats:
             "frames_foreign": self.frames_foreign,
             "send_errors": self.send_errors,
             "subscriber_errors": self.subscriber_errors,
+            "peers": {str(source): peer.as_dict() for source, peer in sorted(self.peers.items())},
             "per_minute": {str(m): vars(s) for m, s in sorted(self.minutes.items())},
         }
 
@@ -144,7 +174,6 @@ class DataStream:
         self.stats = StreamStats()
         self.last_frame_s: float | None = None
         self._to_ack: deque[tuple[int, int]] = deque(maxlen=frames.config.max_acks)
-        self._last_counter: dict[int, int] = {}
         bind = getattr(transport, "bind_stream", None)  # a modem link asks the queues at its DRQ
         if callable(bind):
             bind(self)
@@ -157,14 +186,20 @@ class DataStream:
             return False
         return self.transport.next_send_s(now_s) <= now_s
 
-    def note_heard(self, parsed: ParsedFrame) -> None:
-        """Count counter gaps as lost frames, and remember the frame for an ack."""
+    def note_heard(self, parsed: ParsedFrame, now_s: float) -> None:
+        """Count counter gaps as lost frames (per source too), and remember the frame for an ack."""
         header = parsed.header
-        previous = self._last_counter.get(header.source)
+        peer = self.stats.peers.get(header.source)
+        if peer is None:
+            peer = self.stats.peers[header.source] = PeerStats()
+        peer.frames_heard += 1
+        peer.last_heard_s = now_s
+        previous = peer.last_counter
         if previous is not None and header.counter > previous + 1:
             self.stats.frames_lost += header.counter - previous - 1
+            peer.frames_lost += header.counter - previous - 1
         if previous is None or header.counter > previous:
-            self._last_counter[header.source] = header.counter
+            peer.last_counter = header.counter
         if self.ack_frames and parsed.messages:
             self._to_ack.appendleft((header.source, header.counter))
 
@@ -260,10 +295,14 @@ class CommunicationsManager:
                 continue
             for counter in stream.frames.acked_counters(parsed):
                 stream.queues.acknowledge(counter, now_s=now_s)
-            stream.note_heard(parsed)
+            stream.note_heard(parsed, now_s)
             if not header.is_for(self.local_id):
                 continue
+            peer = stats.peers[header.source]
             for key, message in parsed.messages:
+                sender = message.get("sender")
+                if isinstance(sender, int) and not isinstance(sender, bool):
+                    peer.senders.add(sender)
                 stats.messages_received += 1
                 report.received.append((stream.name, header.source, key, message))
                 try:
@@ -308,6 +347,37 @@ class CommunicationsManager:
     # -- introspection ---------------------------------------------------------------------------
     def stats(self) -> dict[str, StreamStats]:
         return {name: stream.stats for name, stream in self._streams.items()}
+
+    def peer_links(self) -> dict[int, dict[str, Any]]:
+        """The link to each squad member heard, by its id: frames heard and lost (gaps in the
+        counters of the instance whose frames carry it), when its last frame came, the streams.
+
+        A member is the source instance of frames and every ``sender`` their messages named;
+        ``via`` is the instance whose frames carry a member that is not that instance itself (a
+        gateway's detached vehicle, a vehicle whose id is not its instance's), else ``None``."""
+        carried: list[tuple[int, int, str, PeerStats]] = []  # (member, source, stream, peer)
+        for name, stream in self._streams.items():
+            for source, peer in sorted(stream.stats.peers.items()):
+                carried.append((source, source, name, peer))
+                carried.extend((member, source, name, peer) for member in sorted(peer.senders))
+        links: dict[int, dict[str, Any]] = {}
+        own = {member for member, source, _, _ in carried if member == source}
+        for member, source, name, peer in carried:
+            if member in own and member != source:
+                continue  # its own frames tell its link; another's carrying it do not
+            link = links.setdefault(member, {"frames_heard": 0, "frames_lost": 0,
+                                             "last_frame_s": None, "streams": [], "via": None})  # fmt: skip
+            if name in link["streams"] and (member == source or link["via"] == source):
+                continue  # that stream's frames of this source are counted already
+            link["via"] = None if member == source else source
+            link["frames_heard"] += peer.frames_heard
+            link["frames_lost"] += peer.frames_lost
+            last = link["last_frame_s"]
+            if peer.last_heard_s is not None and (last is None or peer.last_heard_s > last):
+                link["last_frame_s"] = peer.last_heard_s
+            if name not in link["streams"]:
+                link["streams"].append(name)
+        return links
 
     def next_wakeup_s(self, now_s: float) -> float:
         """When :meth:`step` has something to do next, at the earliest (for event loops)."""

@@ -166,14 +166,21 @@ class OperatorService:
         }
 
     def collaborators(self, now_s: float) -> list[dict[str, Any]]:
-        """Every collaborator ever heard, by id, with ``liveness`` and ``age_s`` (since heard)."""
+        """Every collaborator ever heard, by id, with ``liveness``, ``age_s`` (since heard) and
+        ``link`` (:meth:`~d2caf.comms.CommunicationsManager.peer_links`, with ``frame_age_s``;
+        ``None`` when no frame carried it)."""
         now_s = _read(_REAL, "now_s", now_s)
         manager = self.app.collaborators
+        links = self.app.comms.peer_links()
         out = []
         for collaborator in manager.collaborators():
             entry = collaborator.as_dict()
             entry["liveness"] = str(manager.liveness(collaborator.id, now_s))
             entry["age_s"] = max(0.0, now_s - collaborator.last_heard_s)
+            link = links.get(collaborator.id)
+            if link is not None and link["last_frame_s"] is not None:
+                link["frame_age_s"] = max(0.0, now_s - link["last_frame_s"])
+            entry["link"] = link
             out.append(entry)
         return out
 

@@ -40,7 +40,8 @@ VEHICLES = [
 ]  # fmt: skip
 COLLABORATORS = [
     {"id": 1, "liveness": "alive", "age_s": 12.0, "messages_heard": 40, "energy_pct": 60.0,
-     "current_task": {"task_id": {"creator": 1, "sequence": 1}, "progress_pct": 48.0}},
+     "current_task": {"task_id": {"creator": 1, "sequence": 1}, "progress_pct": 48.0},
+     "link": {"frames_heard": 37, "frames_lost": 3, "frame_age_s": 12.0, "via": None}},
     {"id": 2, "liveness": "stale", "age_s": 700.0, "messages_heard": 9, "energy_pct": 40.0,
      "current_task": None},
     {"id": 4, "liveness": "lost", "age_s": 2400.0, "messages_heard": 3, "energy_pct": None,
@@ -237,6 +238,9 @@ async def select_vehicles(page: Page) -> None:
     await expect(page.locator("#panel-energy")).to_have_text("60 %")
     await expect(page.locator("#panel-task")).to_have_text("1/1, 48 %")
     await expect(page.locator("#panel-age")).to_have_text("0:12 ago")
+    await expect(page.locator("#panel-link")).to_have_text(
+        "3/40 (8 %) frames lost, last one 0:12 ago"
+    )
     await expect(page.locator('#map [data-vehicle="survey-1"]')).to_have_attribute(
         "data-selected", "yes"
     )

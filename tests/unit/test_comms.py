@@ -257,6 +257,53 @@ def test_a_message_that_cannot_be_encoded_is_refused_at_send_time() -> None:
         a.manager.send("ccl.MDAT_STATE", {}, now_s=0.0)
 
 
+class DropFromOne(DropEveryOther):
+    """Loses every second frame of node 1 only."""
+
+    def transmit(self, node: int, data: bytes, now_s: float) -> object:
+        if node != 1:
+            return self.inner.transmit(node, data, now_s)
+        return super().transmit(node, data, now_s)
+
+
+def test_lost_frames_are_counted_per_source_with_when_it_was_last_heard() -> None:
+    hub = MediumHub(DropFromOne())
+    a, b, c = Instance(hub, 1), Instance(hub, 2), Instance(hub, 3)
+    for index in range(10):
+        for sender in (a, c):
+            sender.manager.send("d2caf.Status", status(sender.node), now_s=float(index))
+            sender.manager.step(float(index))
+        b.manager.step(float(index))
+    stats = b.manager.stats()["acoustic"]
+    heard = {source: (p.frames_heard, p.frames_lost) for source, p in stats.peers.items()}
+    assert heard == {1: (5, 4), 3: (10, 0)}  # a's last loss is unseen until it sends again
+    assert stats.frames_lost == 4
+    assert stats.peers[1].last_heard_s == 8.0 and stats.peers[3].last_heard_s == 9.0
+    assert stats.as_dict()["peers"]["1"] == {
+        "frames_heard": 5,
+        "frames_lost": 4,
+        "last_heard_s": 8.0,
+        "last_counter": 8,
+        "senders": [1],
+    }
+    links = b.manager.peer_links()
+    assert links[1] == {"frames_heard": 5, "frames_lost": 4, "last_frame_s": 8.0,
+                        "streams": ["acoustic"], "via": None}  # fmt: skip
+
+
+def test_a_member_carried_by_a_gateway_has_the_gateway_s_link() -> None:
+    hub = MediumHub(DropFromOne())
+    gateway, b = Instance(hub, 1), Instance(hub, 2)
+    for index in range(4):  # the gateway speaks for its detached vehicle 17
+        gateway.manager.send("d2caf.Status", status(17), now_s=float(index))
+        gateway.manager.step(float(index))
+        b.manager.step(float(index))
+    links = b.manager.peer_links()
+    assert links[17] == {"frames_heard": 2, "frames_lost": 1, "last_frame_s": 2.0,
+                         "streams": ["acoustic"], "via": 1}  # fmt: skip
+    assert links[1]["via"] is None and links[1]["frames_lost"] == 1
+
+
 def test_a_frame_of_another_protocol_is_counted_as_foreign_not_refused() -> None:
     hub = MediumHub(IdealMedium())
     b = Instance(hub, 2)

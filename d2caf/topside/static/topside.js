@@ -371,7 +371,28 @@
     setText($("panel-task"), taskText(v, heard));
     setText($("panel-position"), `east ${round(v.east_m)} m, north ${round(v.north_m)} m`);
     setText($("panel-age"), finite(heard.age_s) ? `${duration(heard.age_s)} ago` : "never heard");
+    const link = $("panel-link");
+    setText(link, linkText(heard.link, namesOf(s)));
+    link.dataset.framesLost = heard.link ? heard.link.frames_lost : "";
+    link.dataset.framesHeard = heard.link ? heard.link.frames_heard : "";
     setText($("panel-adapter"), v.adapter ? `${v.adapter}${v.d2caf ? ` (d2caf ${v.d2caf})` : ""}` : "–");
+  }
+  // the link to a member: its frames lost (gaps in the frame counters of the instance that
+  // sends them, a gateway's for its detached vehicle) and when its last frame came
+  function lostText(link) {
+    if (!link) return "–";
+    const sent = link.frames_heard + link.frames_lost;
+    const pct = sent ? ` (${Math.round((100 * link.frames_lost) / sent)} %)` : "";
+    return `${link.frames_lost}/${sent}${pct}`;
+  }
+  function lastFrameText(link, names) {
+    if (!link) return "–";
+    const age = finite(link.frame_age_s) ? `${duration(link.frame_age_s)} ago` : "–";
+    return link.via === null || link.via === undefined ? age : `${age} via ${nameOf(names, link.via)}`;
+  }
+  function linkText(link, names) {
+    if (!link) return "no frame heard";
+    return `${lostText(link)} frames lost, last one ${lastFrameText(link, names)}`;
   }
   function energyText(v, heard) {
     if (finite(heard.energy_pct)) return `${Math.round(heard.energy_pct)} %`;
@@ -477,10 +498,12 @@
       const id = c.current_task && c.current_task.task_id;
       const task = id ? `${id.creator}/${id.sequence} ${round(c.current_task.progress_pct)} %` : "–";
       return [nameOf(names, c.id), c.liveness, `${duration(c.age_s)} ago`, c.messages_heard,
+        lastFrameText(c.link, names), lostText(c.link),
         finite(c.energy_pct) ? `${Math.round(c.energy_pct)} %` : "–", task];
     }, (row, c) => {
       row.dataset.collaborator = c.id;
       row.dataset.liveness = c.liveness;
+      row.dataset.framesLost = c.link ? c.link.frames_lost : "";
     });
   }
 
