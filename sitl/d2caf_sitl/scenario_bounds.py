@@ -32,6 +32,7 @@ from __future__ import annotations
 
 from typing import Final
 
+from d2caf.errors import ConfigError
 from d2caf.link.frames import BROADCAST
 
 __all__ = [
@@ -46,6 +47,7 @@ __all__ = [
     "MAX_SURVEY_SIDE_M",
     "NODE_IDS",
     "POSITION_M",
+    "contact_parameter",
 ]
 
 POSITION_M: Final = (-32768.0, 32766.0)
@@ -79,3 +81,22 @@ LANE_SPACING_PER_SONAR_RANGE: Final = 1.8
 
 MAX_CONTACT_ID: Final = 1023
 """Highest contact id (a reacquire task's ``d2caf.Task.parameter``)."""
+
+
+def contact_parameter(contact_id: int) -> int:
+    """The parameter of a contact's tasks: its id, refused (``ConfigError``) beyond
+    :data:`MAX_CONTACT_ID`.
+
+    Never wrapped: the parameter is all the squad knows of which contact a task is for, so two
+    contacts sharing one (id 1 and id 1025 modulo 1024, say) would have their reacquire,
+    identify and neutralize taken for the same contact. The sonar counts an id per detection
+    (false alarms too), so a long run of a dense scenario may find more contacts than ids."""
+    if isinstance(contact_id, bool) or not isinstance(contact_id, int):
+        raise ConfigError(f"contact id {contact_id!r} is not an integer")
+    if not 0 <= contact_id <= MAX_CONTACT_ID:
+        raise ConfigError(
+            f"contact {contact_id}: a contact's id rides in its tasks' parameter "
+            f"(0..{MAX_CONTACT_ID}), and this run found more contacts than that; give the "
+            "scenario fewer objects, a lower false_alarm_per_km2 or a lower first_contact_id"
+        )
+    return contact_id

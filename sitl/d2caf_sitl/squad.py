@@ -39,6 +39,7 @@ from d2caf_sitl.kernel import Simulation, derive_seed
 from d2caf_sitl.mcm_world import Contact, McmWorld, TrackSegment
 from d2caf_sitl.report import most_advanced
 from d2caf_sitl.scenario import Scenario
+from d2caf_sitl.scenario_bounds import contact_parameter
 from d2caf_sitl.squad_build import (
     DATUM,
     SimNode,
@@ -315,7 +316,7 @@ class SquadSimulation:
                 record.contact.east_m,
                 record.contact.north_m,
                 now_s=now_s,
-                parameter=record.contact.id % 65536,
+                parameter=contact_parameter(record.contact.id),
             )
             self._record_task(task, record.contact)
 
@@ -356,7 +357,7 @@ class SquadSimulation:
                     contact.east_m,
                     contact.north_m,
                     now_s=now_s,
-                    parameter=contact.id % 65536,
+                    parameter=contact_parameter(contact.id),
                 )
                 self._record_task(task, contact)
 

@@ -54,6 +54,7 @@ from d2caf_sitl.kernel import Simulation
 from d2caf_sitl.mcm_world import Contact, TrackSegment
 from d2caf_sitl.report import most_advanced
 from d2caf_sitl.scenario import load_scenario
+from d2caf_sitl.scenario_bounds import contact_parameter
 
 __all__ = ["WorldProcess", "main"]
 
@@ -292,7 +293,7 @@ class WorldProcess:
                 contact.east_m,
                 contact.north_m,
                 contact,
-                parameter=contact.id % 65536,
+                parameter=contact_parameter(contact.id),
             )
 
     def _sense(self, now: float) -> None:
@@ -325,7 +326,7 @@ class WorldProcess:
                     contact.east_m,
                     contact.north_m,
                     contact,
-                    parameter=contact.id % 65536,
+                    parameter=contact_parameter(contact.id),
                 )
 
     def _states(self) -> None:

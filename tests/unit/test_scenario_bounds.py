@@ -308,3 +308,30 @@ def test_every_accepted_pose_is_carried_by_every_stub(
 def test_the_error_names_the_bound_and_the_value() -> None:
     (line,) = _problems(_doc(vehicles__1__start__north_m=10**12))
     assert re.search(r"32766", line) and "1000000000000" in line
+
+
+def test_a_contact_id_beyond_what_a_task_parameter_carries_is_refused_never_wrapped() -> None:
+    from d2caf_sitl.scenario_bounds import MAX_CONTACT_ID, contact_parameter
+
+    assert contact_parameter(MAX_CONTACT_ID) == MAX_CONTACT_ID
+    # the old `id % 65536` gave contact 65537 the parameter of contact 1, and contact 1024 a
+    # parameter the task refused mid-run; neither is a contact's id any more
+    for beyond in (MAX_CONTACT_ID + 1, 65537, -1):
+        with pytest.raises(ConfigError, match=rf"contact {beyond}: .*parameter \(0\.\.1023\)"):
+            contact_parameter(beyond)
+
+
+def test_the_simulator_refuses_a_contact_it_cannot_name_in_a_task() -> None:
+    import itertools
+
+    from d2caf_sitl.scenario import load_default_scenario
+    from d2caf_sitl.squad import SquadSimulation
+
+    squad = SquadSimulation(load_default_scenario(), seed=1)
+    squad.sonar._ids = itertools.count(65537)  # the run has found more contacts than ids
+    try:
+        with pytest.raises(ConfigError, match="contact 65537: a contact's id rides in its tasks"):
+            squad.run(until_s=3600.0)
+    finally:
+        squad.close()
+    assert not any(record.task_type == "reacquire" for record in squad.tasks.values())
