@@ -23,6 +23,7 @@ from d2caf.operator import (
     RefusedError,
     UnknownTaskError,
 )
+from d2caf.rpc.idempotency import InjectKeys
 from d2caf.rpc.protocol import (
     INVALID_PARAMS,
     LIMIT_REACHED,
@@ -81,6 +82,8 @@ def operator_methods(service: OperatorService, now_s: Callable[[], float]) -> li
         """One task by id ("creator/sequence")."""
         return service.task(task_id)
 
+    inject_keys = InjectKeys()
+
     def tasks_inject(
         task_type: str,
         east_m: float,
@@ -88,9 +91,17 @@ def operator_methods(service: OperatorService, now_s: Callable[[], float]) -> li
         priority: int = 3,
         area: Mapping[str, Any] | None = None,
         parameter: int | None = None,
+        idempotency_key: str | None = None,
     ) -> dict[str, Any]:
-        """Create a task here; it is recorded, then sent to the squad."""
-        return service.inject(
+        """Create a task here; it is recorded, then sent to the squad. A call retried with the
+        same ``idempotency_key`` gets the task the first one made (as it is now)."""
+        asked = {"task_type": task_type, "east_m": east_m, "north_m": north_m,
+                 "priority": priority, "area": area, "parameter": parameter}  # fmt: skip
+        if idempotency_key is not None:
+            earlier = inject_keys.made(InjectKeys.check(idempotency_key), asked)
+            if earlier is not None:
+                return service.task(earlier)
+        made = service.inject(
             task_type,
             east_m,
             north_m,
@@ -99,6 +110,9 @@ def operator_methods(service: OperatorService, now_s: Callable[[], float]) -> li
             area=area,
             parameter=parameter,
         )
+        if idempotency_key is not None:
+            inject_keys.remember(idempotency_key, asked, str(made["id"]))
+        return made
 
     def tasks_cancel(task_id: str) -> dict[str, Any]:
         """Cancel a task that is not done or cancelled."""
@@ -139,6 +153,7 @@ def operator_methods(service: OperatorService, now_s: Callable[[], float]) -> li
                 "priority": Param(Integer(at_least=0, at_most=MAX_PRIORITY)),
                 "area": Param(MappingOf(Real()), nullable=True),
                 "parameter": Param(Integer(at_least=0, at_most=MAX_PARAMETER), nullable=True),
+                "idempotency_key": _OPTIONAL_STRING,
             },
         ),
         MethodSpec("tasks.cancel", tasks_cancel, writes=True, params={"task_id": _STRING}),

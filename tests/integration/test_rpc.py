@@ -201,6 +201,41 @@ def test_local_writes_when_the_configuration_allows_them() -> None:
         assert bad.value.code == -32602 and "east_m" in bad.value.data
 
 
+def test_an_inject_retried_with_its_idempotency_key_makes_one_task() -> None:
+    app = build({**LOCAL, "allow_unauthenticated_writes": True})
+    asked = {"task_type": "identify", "east_m": 30.0, "north_m": 40.0, "idempotency_key": "op-7"}
+    with serving(app) as server, RpcClient(server.endpoint, timeout_s=10.0) as client:
+        # the first call made the task but its answer went to a socket the client gave up on
+        # (it timed out); the client tries again with the same key
+        request = {"jsonrpc": "2.0", "method": "tasks.inject", "params": asked, "id": 1}
+        with RpcClient(server.endpoint, timeout_s=10.0) as lost:
+            reply = lost.request(json.dumps(request).encode())
+        assert reply is not None
+        first = json.loads(reply)["result"]
+        again = client.call("tasks.inject", asked)
+        assert again["id"] == first["id"]
+        assert [task["id"] for task in client.call("tasks.list")] == [again["id"]]
+        assert client.call("tasks.inject", asked) == again  # as often as it likes
+        # by position too, the key last
+        positional = ["identify", 30.0, 40.0, 3, None, None, "op-7"]
+        assert client.call("tasks.inject", positional)["id"] == again["id"]
+        # the same key for another task is refused and makes none
+        with pytest.raises(RpcError) as reused:
+            client.call("tasks.inject", {**asked, "east_m": 31.0})
+        assert reused.value.code == -32003
+        assert "op-7" in reused.value.data and again["id"] in reused.value.data
+        # a new key, or none, makes a new task
+        other = client.call("tasks.inject", {**asked, "idempotency_key": "op-8"})
+        plain = client.call(
+            "tasks.inject", {k: v for k, v in asked.items() if k != "idempotency_key"}
+        )
+        assert len({again["id"], other["id"], plain["id"]}) == 3
+        assert len(client.call("tasks.list")) == 3
+        with pytest.raises(RpcError) as long_key:
+            client.call("tasks.inject", {**asked, "idempotency_key": "k" * 129})
+        assert long_key.value.code == -32602 and long_key.value.data.startswith("idempotency_key")
+
+
 # -- CURVE ------------------------------------------------------------------------------------------
 @pytest.fixture
 def keys(tmp_path: Path) -> Path:
