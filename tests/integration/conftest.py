@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import shutil
 import signal
 import socket
 import subprocess
@@ -20,6 +19,7 @@ import pytest
 import yaml
 
 from d2caf.rpc import RpcClient
+from d2caf_sitl.netns import NETNS_PREFIX, probe_netns
 
 if TYPE_CHECKING:
     from playwright.async_api import BrowserContext, Page
@@ -32,19 +32,17 @@ def netns_prefix() -> list[str]:
     """The command prefix that runs a program in a new loopback-only network namespace.
 
     Cross-process CAN (python-can ``udp_multicast``) is tested there: nothing leaves the test.
-    CI runs as root, where ``unshare -rn`` works; a machine where it does not fails the test
-    with the reason, it does not skip it.
+    CI runs as root, where ``unshare -rn`` works. Where the capability is missing (no unshare or
+    ip, or the kernel or a container forbids the namespaces) the test is skipped with the
+    reason; ``D2CAF_REQUIRE_NETNS=1`` makes that a failure (a machine that must run them). Any
+    other failure of the probe fails the test (:func:`d2caf_sitl.netns.probe_netns`).
     """
-    prefix = ["unshare", "-rn"]
-    assert shutil.which("unshare") and shutil.which("ip"), "unshare and ip (iproute2) are needed"
-    try:
-        done = subprocess.run(
-            [*prefix, "ip", "link", "set", "lo", "up"], capture_output=True, timeout=10
-        )
-    except (OSError, subprocess.TimeoutExpired) as exc:
-        raise AssertionError(f"cannot create a loopback-only network namespace: {exc}") from exc
-    assert done.returncode == 0, f"cannot create a network namespace: {done.stderr!r}"
-    return prefix
+    probe = probe_netns()
+    if probe.outcome == "missing" and os.environ.get("D2CAF_REQUIRE_NETNS") != "1":
+        pytest.skip(f"no network namespace here: {probe.reason}")
+    if probe.outcome != "available":
+        pytest.fail(f"cannot create a loopback-only network namespace: {probe.reason}")
+    return list(NETNS_PREFIX)
 
 
 def _free_udp_port() -> int:

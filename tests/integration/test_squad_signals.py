@@ -124,7 +124,7 @@ def _squad_up(
 @pytest.fixture(params=[False, True], ids=["host", "netns"])
 def netns(request: pytest.FixtureRequest) -> bool:
     if request.param:
-        request.getfixturevalue("netns_prefix")  # fails, with the reason, where there is none
+        request.getfixturevalue("netns_prefix")  # skips, with the reason, where there is none
     return bool(request.param)
 
 
