@@ -162,4 +162,13 @@ def test_the_gateway_example_tasks_its_detached_ccl_vehicle(tmp_path: Path) -> N
         channel = [sys.executable, "-m", "d2caf_sitl.broker", "--bind", broker]
         stack.enter_context(process(channel, tmp_path, tmp_path / "broker.log"))
         stack.enter_context(process(vehicle, tmp_path, tmp_path / "vehicle.log"))
-        takes_on_a_task(run_example(document, tmp_path, stack), tmp_path)
+        client = run_example(document, tmp_path, stack)
+        takes_on_a_task(client, tmp_path)
+        # the d2caf stream hears the CCL frames on the shared channel: counted, not warned of
+        wait_for(
+            lambda: client.call("link.stats")["acoustic"].get("frames_foreign", 0) >= 1,
+            120.0,
+            "a CCL frame counted as foreign on the d2caf stream",
+        )
+    log = (tmp_path / "instance.log").read_text()
+    assert '"frame_refused"' not in log, log[-2000:]
