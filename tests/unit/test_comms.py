@@ -332,3 +332,29 @@ def test_a_subscriber_that_raises_is_counted_and_reported_and_the_others_still_h
     assert len(b.heard) == 1  # the subscriber before it was served
     assert b.manager.stats()["acoustic"].subscriber_errors == 1
     assert b.manager.stats()["acoustic"].as_dict()["subscriber_errors"] == 1
+
+
+def test_d2caf_run_logs_foreign_frames_at_debug_and_subscriber_errors_as_errors() -> None:
+    import io
+    import json
+
+    from d2caf.app import AppReport
+    from d2caf.comms import StepReport
+    from d2caf.runtime.runner import JsonLog, _log_step
+
+    link = StepReport(
+        refused=[("acoustic", "replay: counter 3 seen")],
+        foreign=[("acoustic", "crc: CRC-16 1234 does not match")],
+        subscriber_errors=[RuntimeError("cannot take d2caf.Status")],
+    )
+    for level, expected in (
+        ("debug", ["frame_refused", "frame_foreign", "error"]),
+        ("info", ["frame_refused", "error"]),  # a CCL vehicle on the channel is no news
+    ):
+        stream = io.StringIO()
+        _log_step(JsonLog(stream, clock=lambda: 1.0, level=level), AppReport(link))
+        records = [json.loads(line) for line in stream.getvalue().splitlines()]
+        assert [r["event"] for r in records] == expected
+        assert (
+            "a subscriber failed: RuntimeError('cannot take d2caf.Status')" in records[-1]["detail"]
+        )
