@@ -130,7 +130,8 @@ class OperatorService:
 
     # -- reading -------------------------------------------------------------------------------
     def status(self, now_s: float) -> dict[str, Any]:
-        """The instance and its agents: each vehicle's task, phase, progress and last status."""
+        """The instance and its agents: each vehicle's task, phase, progress and last status;
+        how many received messages a subscriber failed on."""
         now_s = _read(_REAL, "now_s", now_s)
         app = self.app
         agents = []
@@ -163,6 +164,8 @@ class OperatorService:
             "time_s": now_s,
             "squad_size": app.coalition.squad_size,
             "agents": agents,
+            # messages a subscriber of this instance failed on (link.stats has them per stream)
+            "subscriber_errors": sum(s.subscriber_errors for s in app.comms.stats().values()),
         }
 
     def collaborators(self, now_s: float) -> list[dict[str, Any]]:

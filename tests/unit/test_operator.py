@@ -107,6 +107,28 @@ def test_status_names_the_instance_and_each_agents_vehicle(hub: MediumHub) -> No
     }
 
 
+def test_status_counts_the_messages_a_subscriber_failed_on(hub: MediumHub) -> None:
+    vehicle, topside = build(2, hub, agent=True), build(3, hub)
+    failures: list[str] = []
+
+    def broken(key: str, message: Any) -> None:
+        failures.append(key)
+        raise RuntimeError("a plugin's bug")
+
+    topside.registry.subscribe("d2caf.Status", broken)
+    service = OperatorService(topside)
+    assert service.status(0.0)["subscriber_errors"] == 0
+    now = 0.0
+    while not failures and now < 120.0:
+        now += 0.5
+        vehicle.step(now)
+        topside.step(now)
+    assert failures, "no status heard"
+    assert service.status(now)["subscriber_errors"] == len(failures)
+    assert service.link_stats(now)["acoustic"]["subscriber_errors"] == len(failures)
+    assert topside.collaborators.get(2) is not None  # the instance itself went on
+
+
 def test_a_topside_instance_has_no_agents(service: OperatorService) -> None:
     status = service.status(5.0)
     assert status["topside"] is True
