@@ -32,6 +32,7 @@ from d2caf.codec import CodecRegistry, load_codec_set
 from d2caf.collaborators import CollaboratorChange, CollaboratorManager, Liveness
 from d2caf.comms import CommunicationsManager, DataStream, StepReport
 from d2caf.config import AgentConfig, InstanceConfig, StreamConfig
+from d2caf.decomposer import Decomposer
 from d2caf.errors import ConfigError, D2cafError, PluginError
 from d2caf.link.frames import FrameCodec, FrameConfig
 from d2caf.link.queue import OutgoingQueues, QueuePolicy
@@ -97,6 +98,7 @@ class Application:
         self.allocations = {allocation.agent.name: allocation for allocation in allocations}
         self._replay_saved_s: float | None = None
         self._reannounce: dict[tuple[str, TaskId], tuple[float, int]] = {}
+        self.decomposer = Decomposer(config.id, grace_s=2 * config.status_period_s)
         self.anti_entropy: AntiEntropy | None = None
         """Digests and pushes (:mod:`d2caf.anti_entropy`), when the instance has tasks and its
         message sets carry ``d2caf.Digest``."""
@@ -228,6 +230,9 @@ class Application:
                 for transition in decided.transitions:
                     events.append(self._task_event(transition.task, now_s, self.id, agent.name))
                     outgoing.append((transition.key, transition.message))
+        for transition in self.decomposer.step(self.tasks, self.agents, self.collaborators, now_s):
+            events.append(self._task_event(transition.task, now_s, self.id, "decomposed here"))
+            outgoing.append((transition.key, transition.message))
         if events:
             report.recorded = self.world.record(events)  # durable before anything is sent
         for key, message in outgoing:
@@ -410,9 +415,10 @@ class Application:
         return self._commit(transition, now_s, "created here")
 
     def cancel_task(self, task_id: TaskId, *, now_s: float) -> Task:
-        """An operator's cancel: recorded, then announced."""
-        transition = self._task_manager().cancel(task_id, vehicle=self.id, now_s=now_s)
-        return self._commit(transition, now_s, "cancelled here")
+        """An operator's cancel (a task tree's open children with it): recorded, then announced."""
+        tree = self._task_manager().cancel_tree(task_id, vehicle=self.id, now_s=now_s)
+        committed = [self._commit(transition, now_s, "cancelled here") for transition in tree]
+        return committed[0]
 
     def _task_manager(self) -> TaskManager:
         if self.tasks is None:

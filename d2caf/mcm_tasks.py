@@ -6,6 +6,11 @@ mine-like contact spawns ``identify``; a contact identified as a mine spawns ``n
 some vehicle of the squad can neutralize. The contact id travels as the parameter of the
 point tasks, so the chain reacquire -> identify -> neutralize stays attached to its contact.
 
+A ``clearance`` of an area is a composite task (:mod:`d2caf.tasks.decomposition`): it decomposes
+into one ``survey`` box per survey vehicle, with whole lanes in proportion to the vehicles'
+cruise speeds (so they finish together), and adopts the reacquire, identify and neutralize tasks
+that its contacts spawn inside its area. No vehicle does a clearance itself.
+
 ==========  ========  ==============  ==========  ====================  ==================================
 type        code      capability bit  geometry    parameter             spawns on success
 ==========  ========  ==============  ==========  ====================  ==================================
@@ -13,12 +18,15 @@ survey      0         0               area        lane spacing, m       reacquir
 reacquire   1         1               point       contact id            identify, if ``mine_like``
 identify    2         2               point       contact id            neutralize, if ``mine`` and capable
 neutralize  3         3               point       contact id            nothing
+clearance   4         4               area        lane spacing, m       (composite: survey boxes, adopts
+                                                                        reacquire, identify, neutralize)
 ==========  ========  ==============  ==========  ====================  ==================================
 """
 
 from __future__ import annotations
 
 from d2caf.tasks import Geometry, Spawn, TaskDictionary, TaskType
+from d2caf.tasks.decomposition import AreaSplit
 
 __all__ = ["CONTACT", "MCM_TASKS", "MINE", "MINE_LIKE"]
 
@@ -68,7 +76,20 @@ MCM_TASKS = TaskDictionary(
             parameter="contact id",
             description="neutralize an identified mine",
         ),
+        TaskType(
+            "clearance",
+            code=4,
+            capability_bit=4,
+            geometry=Geometry.AREA,
+            parameter="lane spacing",
+            parameter_unit="m",
+            description="clear an area of mines: survey boxes, then each contact's follow-ups",
+            decomposition=AreaSplit(
+                child_type="survey",
+                adopts=frozenset({"reacquire", "identify", "neutralize"}),
+            ),
+        ),
     ],
-    description="naval mine countermeasures: survey, reacquire, identify, neutralize",
+    description="naval mine countermeasures: survey, reacquire, identify, neutralize, clearance",
 )
 """The MCM task dictionary (plugin key ``mcm`` of the ``tasks`` group)."""

@@ -296,8 +296,9 @@ class Allocator(ABC):
 
 
 def needs_doing(task: Task) -> bool:
-    """The task is defined and not finished or cancelled."""
-    return not task.pending and not task.state.terminal
+    """The task is defined, not finished or cancelled, and not composite (a parent of a task
+    tree is done through its children: allocators see only the leaves)."""
+    return not task.pending and not task.state.terminal and not task.composite
 
 
 def prepare(

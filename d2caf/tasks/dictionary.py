@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from d2caf.errors import DecodeError, PluginError, UsageError
+from d2caf.tasks.decomposition import AreaSplit, Decomposition
 from d2caf.tasks.model import Geometry, Task, TaskArea
 from d2caf.tasks.states import TASK_KEY, TaskId
 from d2caf.tasks.time_of_day import clock_s_from_time_of_day, time_of_day_s
@@ -44,7 +45,8 @@ class TaskType:
     ``code`` is its code in the ``d2caf.Task.task_type`` enum (0..15); ``capability_bit`` is the
     bit ``k`` of ``capability_bits`` (``d2caf.Status``/``d2caf.Sync``) a vehicle sets when it can do
     this type now; ``parameter``/``parameter_unit`` say what the one integer parameter means
-    (None: the type takes none).
+    (None: the type takes none). ``decomposition`` makes the type composite: a task of it is
+    done through its children (:mod:`d2caf.tasks.decomposition`), never by one vehicle.
     """
 
     name: str
@@ -55,6 +57,7 @@ class TaskType:
     parameter_unit: str | None = None
     spawns: tuple[Spawn, ...] = ()
     description: str = ""
+    decomposition: Decomposition | None = None
 
     @property
     def capability_mask(self) -> int:
@@ -96,6 +99,31 @@ class TaskDictionary:
                         f"task dictionary {name!r}, type {task_type.name!r}: spawns unknown "
                         f"type {spawn.task_type!r}; known: {', '.join(self._by_name)}"
                     )
+
+        for task_type in self._by_name.values():
+            self._check_decomposition(task_type)
+
+    def _check_decomposition(self, task_type: TaskType) -> None:
+        rule = task_type.decomposition
+        if rule is None:
+            return
+        where = f"task dictionary {self.name!r}, type {task_type.name!r}"
+        named = set(rule.adopts)
+        if isinstance(rule, AreaSplit):
+            named.add(rule.child_type)
+            if task_type.geometry is not Geometry.AREA:
+                raise PluginError(f"{where}: an area split needs an area type")
+        unknown = sorted(named - set(self._by_name))
+        if unknown:
+            raise PluginError(
+                f"{where}: its decomposition names unknown types {', '.join(unknown)}; "
+                f"known: {', '.join(self._by_name)}"
+            )
+
+    def decomposition(self, task_type: str) -> Decomposition | None:
+        """The decomposition of ``task_type`` (None: a type unknown here, or not composite)."""
+        kind = self._by_name.get(task_type)
+        return None if kind is None else kind.decomposition
 
     def __repr__(self) -> str:
         return f"TaskDictionary({self.name!r}, {list(self._by_name)})"
@@ -190,6 +218,7 @@ class TaskDictionary:
             "priority": task.priority,
             "created_time_of_day_s": time_of_day_s(task.created_s, utc_offset_s=utc_offset_s),
             "parameter": task.parameter,
+            "parent": None if task.parent is None else task.parent.to_message(),
         }
 
     def from_message(
@@ -213,6 +242,7 @@ class TaskDictionary:
             area = _area_of(message.get("area"))  # read first: its error is the one reported
             parameter = message.get("parameter")
             parameter = None if parameter is None else int(parameter)
+            parent = _parent_of(task_id, message)
             task = Task(
                 id=task_id,
                 task_type=kind.name,
@@ -227,6 +257,8 @@ class TaskDictionary:
                 ),
                 parameter=parameter,
                 updated_s=now_s,
+                parent=parent,
+                composite=kind.decomposition is not None,
             )
         # UsageError is a ValueError; int(inf) and float(10**400) overflow
         except (KeyError, TypeError, ValueError, OverflowError) as exc:
@@ -244,6 +276,17 @@ class TaskDictionary:
         if isinstance(value, int):
             return self._by_code.get(value)
         return None
+
+
+def _parent_of(task_id: TaskId, message: Mapping[str, Any]) -> TaskId | None:
+    # the parent a d2caf.Task names; the caller turns errors into DecodeError
+    parent = message.get("parent")
+    if parent is None:
+        return None
+    parent_id = TaskId.from_message(parent)
+    if parent_id == task_id:
+        raise ValueError("the task names itself as its parent")
+    return parent_id
 
 
 def _area_of(area_message: Any) -> TaskArea | None:

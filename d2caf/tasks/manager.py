@@ -13,6 +13,7 @@ from typing import Any
 
 from d2caf.errors import UsageError
 from d2caf.numbers import is_finite
+from d2caf.tasks.decomposition import adopting_parent
 from d2caf.tasks.dictionary import TaskDictionary
 from d2caf.tasks.merge import (
     BOTTOM,
@@ -41,12 +42,13 @@ from d2caf.tasks.states import (
 )
 from d2caf.tasks.task_list import TaskList
 from d2caf.tasks.time_of_day import clock_s_from_time_of_day, time_of_day_s
+from d2caf.tasks.trees import TaskTrees
 from d2caf.tasks.values import finite_float
 
 __all__ = ["TaskManager"]
 
 
-class TaskManager:
+class TaskManager(TaskTrees):
     """The tasks of one instance: local transitions out, merged network updates in.
 
     ``local_id`` (0..63) is the instance id: it creates tasks as ``(local_id, sequence)`` and is the
@@ -72,6 +74,9 @@ class TaskManager:
         self.tasks = TaskList()
         self._definitions: dict[TaskId, Task] = {}  # open, epoch 0: the d2caf.Task content
         self._statuses: dict[TaskId, TaskStatus] = {}  # the join of every status heard or made
+        self._children: dict[TaskId, set[TaskId]] = {}  # parent -> children (by definition)
+        self._viewing: set[TaskId] = set()
+        self._composites: set[TaskId] = set()
         self._next_sequence = first_sequence
 
     def get(self, task_id: TaskId) -> Task | None:
@@ -97,13 +102,23 @@ class TaskManager:
         area: TaskArea | None = None,
         priority: int = 0,
         parameter: int | None = None,
+        parent: TaskId | None = None,
     ) -> TaskTransition:
         """A new task of this instance, open; the ``d2caf.Task`` message announces it.
 
         ``created_s`` is ``now_s`` rounded to the wire's 4 s steps, and the area's orientation is
         folded into [0, 180), so that every instance that hears the task holds the same values.
+        With no ``parent``, a type that a composite task adopts joins the one whose area holds
+        it (:func:`~d2caf.tasks.decomposition.adopting_parent`); a composite task leaves the next
+        8 sequence numbers to its derived children.
         """
         east, north = self._check_definition(task_type, east_m, north_m, area, priority, parameter)
+        if parent is None:
+            parent = adopting_parent(
+                self.tasks.filter(), task_type, east, north, self.dictionary.decomposition
+            )
+        elif parent not in self._definitions:
+            raise UsageError(f"cannot create the task: its parent {parent} is not known here")
         created_s = clock_s_from_time_of_day(
             time_of_day_s(now_s, utc_offset_s=self.utc_offset_s),
             now_s=now_s,
@@ -119,10 +134,16 @@ class TaskManager:
             created_s=created_s,
             parameter=parameter,
             updated_s=now_s,
+            parent=parent,
+            composite=self.dictionary.decomposition(task_type) is not None,
         )
-        self._definitions[task.id] = task
+        return self._created(task, now_s)
+
+    def _created(self, task: Task, now_s: float) -> TaskTransition:
+        self._define(task)
         new = self._view(task.id, now_s)
         self.tasks._put(new)
+        self._refresh_parent(new, now_s)
         message = self.dictionary.to_message(new, utc_offset_s=self.utc_offset_s)
         return TaskTransition(new, TASK_KEY, message, Change(new, None, Cause.CREATE))
 
@@ -242,6 +263,10 @@ class TaskManager:
         task = self._require(task_id)
         by = self.local_id if vehicle is None else vehicle
         _check_vehicle(by, "vehicle")
+        if task.composite and cause is not Cause.CANCEL:
+            raise UsageError(
+                f"{task} is composite: its children are done, not it ({cause} is refused)"
+            )
         allowed, target = TRANSITIONS[cause]
         if task.state not in allowed:
             holder = f" by vehicle {task.vehicle}" if task.vehicle is not None else ""
@@ -268,6 +293,7 @@ class TaskManager:
         self._statuses[task_id] = join(current, proposed)
         new = self._view(task_id, now_s)
         self.tasks._put(new)
+        self._refresh_parent(new, now_s)
         change = Change(new, task.state, cause, None, task.vehicle)
         return TaskTransition(new, TASK_UPDATE_KEY, wire_update(task_id, proposed, cause), change)
 
@@ -293,7 +319,7 @@ class TaskManager:
         if known is not None and definition_key(known, offset_s) >= definition_key(heard, offset_s):
             return None
         before = self._known_view(heard.id)
-        self._definitions[heard.id] = heard
+        self._define(heard)
         return self._refresh(heard.id, before, now_s, Cause.HEARD_TASK, source)
 
     def restore(self, states: Iterable[Mapping[str, Any]]) -> int:
@@ -309,6 +335,8 @@ class TaskManager:
             task = Task.from_dict(data)
             count += 1
             status = status_of(task)
+            if task.composite and task.state is not TaskState.CANCELLED:
+                status = None  # its state was its children's: they are restored too
             if status is not None:
                 self._statuses[task.id] = join(self._statuses.get(task.id), status)
             if not task.pending:
@@ -318,7 +346,7 @@ class TaskManager:
                 if known is None or definition_key(definition, offset_s) > definition_key(
                     known, offset_s
                 ):
-                    self._definitions[task.id] = definition
+                    self._define(definition)
                 if task.id.creator == self.local_id and (
                     latest_own is None or task.created_s >= latest_own.created_s
                 ):
@@ -378,7 +406,11 @@ class TaskManager:
         for step in range(MAX_SEQUENCE + 1):
             sequence = (self._next_sequence + step) % (MAX_SEQUENCE + 1)
             task_id = TaskId(self.local_id, sequence)
-            if task_id not in self._definitions and task_id not in self._statuses:
+            if (
+                task_id not in self._definitions
+                and task_id not in self._statuses
+                and not self._kept_for_children(task_id)
+            ):
                 self._next_sequence = (sequence + 1) % (MAX_SEQUENCE + 1)
                 return task_id
         raise UsageError(
@@ -397,6 +429,8 @@ class TaskManager:
         if definition is None:
             definition = Task(task_id, "", 0.0, 0.0, None, 0, 0.0, None, pending=True)
         status = self._statuses.get(task_id)
+        if definition.composite:
+            return self._tree_view(definition, status, now_s)
         if status is None:
             return dataclasses.replace(definition, updated_s=now_s)
         return dataclasses.replace(
@@ -418,6 +452,7 @@ class TaskManager:
             return None
         if not after.pending:
             self.tasks._put(after)
+            self._refresh_parent(after, now_s)
         return Change(
             after,
             None if before is None else before.state,

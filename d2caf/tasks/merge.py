@@ -133,6 +133,7 @@ def definition_key(task: Task, utc_offset_s: float) -> tuple[Any, ...]:
         task.priority,
         time_of_day_s(task.created_s, utc_offset_s=utc_offset_s),
         -1 if task.parameter is None else task.parameter,
+        () if task.parent is None else (task.parent.creator, task.parent.sequence),
     )
 
 

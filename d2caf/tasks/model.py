@@ -85,6 +85,11 @@ class Task:
     updated_s: float = field(default=0.0, compare=False)
     reason: int | None = None
     pending: bool = False
+    parent: TaskId | None = None
+    """The task this one is a child of in a task tree (part of the definition; None: a root)."""
+    composite: bool = False
+    """Its type decomposes (:class:`~d2caf.tasks.decomposition.Decomposition`): its state and
+    progress follow from its children, and no vehicle is ever allocated to it."""
 
     def __str__(self) -> str:
         by = f" by {self.vehicle}" if self.vehicle is not None else ""
@@ -112,6 +117,8 @@ class Task:
             "updated_s": self.updated_s,
             "reason": self.reason,
             "pending": self.pending,
+            "parent": None if self.parent is None else str(self.parent),
+            "composite": self.composite,
         }
 
     @classmethod
@@ -138,6 +145,8 @@ class Task:
                 updated_s=float(data.get("updated_s", 0.0)),
                 reason=optional_int(data.get("reason")),
                 pending=bool(data.get("pending", False)),
+                parent=None if data.get("parent") is None else TaskId.parse(str(data["parent"])),
+                composite=bool(data.get("composite", False)),
             )
         # UsageError is a ValueError; int(inf) and float(10**400) overflow
         except (KeyError, TypeError, ValueError, OverflowError) as exc:

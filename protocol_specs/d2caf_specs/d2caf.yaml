@@ -35,8 +35,11 @@ messages:
 
   - name: Task
     id: 2
-    max_bytes: 14
+    max_bytes: 17
     description: A task for the squad - created by a vehicle (a contact to reacquire) or an operator.
+    # 17 bytes (was 14): the optional parent costs every task its presence bit, and a child of a
+    # task tree 16 bits more (a survey box of a clearance, with its area and parameter: 129 bits).
+    # A Task goes out once per task (and twice again), a handful an hour: the link hardly feels it.
     fields:
       - {name: task_id, kind: message, message: TaskId}
       - name: task_type
@@ -58,6 +61,7 @@ messages:
       - {name: priority, kind: uint, max: 7}
       - {name: created_time_of_day_s, kind: real, min: 0, max: 86396, resolution: 4}
       - {name: parameter, kind: uint, max: 1023, optional: true, description: one type parameter (e.g. survey lane spacing in metres)}
+      - {name: parent, kind: message, message: TaskId, optional: true, description: "the parent of a child in a task tree (a survey box of a clearance, a contact's follow-up in its area)"}
 
   - name: TaskUpdate
     id: 3

@@ -782,6 +782,7 @@ def test_mcm_dictionary() -> None:
         ("reacquire", 1, 1, Geometry.POINT),
         ("identify", 2, 2, Geometry.POINT),
         ("neutralize", 3, 3, Geometry.POINT),
+        ("clearance", 4, 4, Geometry.AREA),
     ]
     assert (MCM_TASKS["survey"].parameter, MCM_TASKS["survey"].parameter_unit) == (
         "lane spacing",

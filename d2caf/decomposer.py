@@ -1,0 +1,98 @@
+"""When an instance decomposes a composite task (a clearance), and for which workers.
+
+Sans-I/O, like the managers: :meth:`Decomposer.step` takes the time and returns the task
+transitions to record and send. The rules of a decomposition are in
+:mod:`d2caf.tasks.decomposition`; this is the policy of one instance:
+
+- the instance that created a composite task decomposes it at once (as soon as some worker can
+  do its children); any other instance does it when it has known the task for ``grace_s``
+  (two status periods by default) and still heard no child of it: a creator that fell silent
+  does not stall the tree, and in the usual case one instance speaks for it;
+- the workers are the squad's table when the shell gives one (:attr:`Decomposer.workers`: the
+  performance models every instance shares, e.g. loaded with the mission). Without one, they
+  are the vehicles this instance knows that can do the children (its own agents, and the
+  collaborators by their announced capability bits), all at the default cruise speed: boxes of
+  equal lanes. Two instances that decompose the same parent with the same table make the same
+  children (:meth:`~d2caf.tasks.TaskManager.decompose`), and the merge keeps them one set.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+
+from d2caf.agent import Agent
+from d2caf.collaborators import CollaboratorManager
+from d2caf.tasks import TaskId, TaskManager, TaskTransition
+from d2caf.tasks.decomposition import Worker
+
+__all__ = ["DEFAULT_CRUISE_MPS", "Decomposer"]
+
+DEFAULT_CRUISE_MPS = 1.5
+"""The cruise speed of a worker when no table says better (as the allocators' default)."""
+
+
+class Decomposer:
+    """One instance's decomposition policy (see the module docstring)."""
+
+    def __init__(self, local_id: int, *, grace_s: float = 120.0) -> None:
+        self.local_id = local_id
+        self.grace_s = grace_s
+        self.workers: Sequence[Worker] | None = None
+        """The squad's table of workers (None: what this instance knows, at the default speed)."""
+        self._first_seen_s: dict[TaskId, float] = {}
+        self._settled: set[TaskId] = set()  # decomposed, finished or cancelled: never again
+
+    def step(
+        self,
+        tasks: TaskManager | None,
+        agents: Iterable[Agent],
+        collaborators: CollaboratorManager,
+        now_s: float,
+    ) -> list[TaskTransition]:
+        """The children this instance makes now (each transition's message is a d2caf.Task)."""
+        if tasks is None:
+            return []
+        out: list[TaskTransition] = []
+        workers: Sequence[Worker] | None = None
+        for task_id in tasks.composite_ids():
+            if task_id in self._settled:
+                continue
+            task = tasks.get(task_id)
+            if task is None:
+                continue
+            if task.state.terminal or tasks.is_decomposed(task_id):
+                self._settled.add(task_id)
+                continue
+            first_s = self._first_seen_s.setdefault(task_id, now_s)
+            if task_id.creator != self.local_id and now_s - first_s < self.grace_s:
+                continue
+            if workers is None:
+                workers = self._workers(tasks, agents, collaborators, now_s)
+            made = tasks.decompose(task_id, workers, now_s=now_s)
+            if made:
+                self._settled.add(task_id)
+                out.extend(made)
+        return out
+
+    def _workers(
+        self,
+        tasks: TaskManager,
+        agents: Iterable[Agent],
+        collaborators: CollaboratorManager,
+        now_s: float,
+    ) -> Sequence[Worker]:
+        if self.workers is not None:
+            return self.workers
+        known: dict[int, frozenset[str]] = {}
+        for collaborator in collaborators.collaborators():
+            bits = collaborator.capability_bits or 0
+            names = frozenset(t.name for t in tasks.dictionary if bits & t.capability_mask)
+            if names:
+                known[collaborator.id] = names
+        for agent in agents:
+            known[agent.vehicle_id] = frozenset(agent.adapter.capabilities(now_s))
+        return [
+            Worker(vehicle_id, names, DEFAULT_CRUISE_MPS)
+            for vehicle_id, names in sorted(known.items())
+            if names
+        ]
