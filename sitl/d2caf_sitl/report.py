@@ -70,8 +70,14 @@ TASK_STATE_ORDER: tuple[TaskState, ...] = (
 one task, the report counts the most advanced (done beats failed, a failed task may be retried
 and done by another vehicle)."""
 
-ONLY_IN_SIMULATOR: tuple[str, ...] = ("log_digest", "faults.tasks_lost_with_instance")
-"""Report fields (dotted paths) that ``d2caf squad`` cannot know: ``None`` there."""
+ONLY_IN_SIMULATOR: tuple[str, ...] = (
+    "log_digest",
+    "faults.tasks_lost_with_instance",
+    "mines.neutralized",
+    "task_tree",
+)
+"""Report fields (dotted paths) that ``d2caf squad`` cannot know: ``None`` there (its world
+process injects survey strips, not a clearance, and neutralizes nothing)."""
 
 ONLY_IN_PROCESSES: tuple[str, ...] = ("processes",)
 """Report fields (dotted paths) that ``d2caf sim`` cannot know: ``None`` there."""
@@ -128,6 +134,8 @@ class MineFacts:
     detected: int | None
     identified: int | None
     contacts: int | None
+    neutralized: int | None = None
+    """Mines a neutralize task removed from the world (simulator only)."""
 
 
 @dataclass(frozen=True)
@@ -200,6 +208,9 @@ class RunFacts:
     faults: FaultFacts
     log_digest: str | None = None
     processes: ProcessFacts | None = None
+    task_tree: Sequence[Mapping[str, Any]] | None = None
+    """Each composite task, its state, its children and its survey boxes' finish times
+    (:func:`d2caf_sitl.clearance.tree_report`; simulator only)."""
 
 
 def build_report(facts: RunFacts) -> dict[str, Any]:
@@ -220,6 +231,7 @@ def build_report(facts: RunFacts) -> dict[str, Any]:
             "detected": facts.mines.detected,
             "identified": facts.mines.identified,
             "contacts": facts.mines.contacts,
+            "neutralized": facts.mines.neutralized,
         },
         "duplicate_effort_s": _round(facts.duplicate_effort_s, 1),
         "busy_s": _round(facts.busy_s, 1),
@@ -254,6 +266,7 @@ def build_report(facts: RunFacts) -> dict[str, Any]:
             "not_reached": list(facts.faults.not_reached),
         },
         "processes": None if facts.processes is None else _processes(facts.processes),
+        "task_tree": None if facts.task_tree is None else [dict(t) for t in facts.task_tree],
     }
 
 

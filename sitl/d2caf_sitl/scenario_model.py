@@ -107,6 +107,10 @@ class Scenario:
     reacquisition_sensor: Mapping[str, Any] = field(default_factory=dict)
     faults: tuple[Fault, ...] = ()
     """The fault plan (the ``faults`` section), in mission time order."""
+    mission: str = "survey"
+    """What the operator gives the squad at the start: ``survey`` (one survey task per survey
+    vehicle, a strip each) or ``clearance`` (one clearance task of the whole area, which the
+    squad decomposes: :mod:`d2caf_sitl.clearance`)."""
 
     def vehicle(self, name: str) -> VehicleConfig:
         for v in self.vehicles:

@@ -92,6 +92,7 @@ _TOP_KEYS = (
     "channel",
     "vehicles",
     "faults",
+    "mission",
 )
 _SPEC_KEYS = (
     "max_speed_mps",
@@ -142,6 +143,7 @@ def read_scenario(root: Node) -> Scenario | None:
     world = _world(root, area, sonar)
     channel = read_channel(root["channel"], nodes)
     faults = read_faults(root["faults"], checked) if checked is not None else ()
+    mission = root["mission"].read(Choice("survey", "clearance"), "survey")
     if root.problems or area is None or channel is None or world is None:
         return None
     assert sonar is not None and reacquisition is not None
@@ -161,6 +163,7 @@ def read_scenario(root: Node) -> Scenario | None:
         survey_sonar=sonar,
         reacquisition_sensor=reacquisition,
         faults=faults,
+        mission=mission,
     )
 
 

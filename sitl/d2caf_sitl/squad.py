@@ -34,6 +34,7 @@ from d2caf.tasks import Task, TaskArea, TaskId, TaskState
 from d2caf.transport import Medium, MediumHub
 from d2caf.world import Store
 from d2caf_sitl.channel import AcousticChannel
+from d2caf_sitl.clearance import neutralize_follow_up, record_children, start_clearance
 from d2caf_sitl.faults import Fault, FaultyMedium
 from d2caf_sitl.kernel import Simulation, derive_seed
 from d2caf_sitl.mcm_world import Contact, McmWorld, TrackSegment
@@ -126,6 +127,8 @@ class SquadSimulation:
         self.duplicate_effort_s = 0.0
         self.busy_s = 0.0
         self.tasks_completed_by: dict[str, int] = {}
+        self.clearances: list[TaskId] = []
+        """The clearance tasks of a ``mission: clearance`` (d2caf_sitl.clearance)."""
         self.builder = SquadBuilder(
             scenario,
             options,
@@ -201,6 +204,11 @@ class SquadSimulation:
             (self.apps[v.name] for v in self.scenario.vehicles if v.role == "gateway"),
             next(iter(self.apps.values())),
         )
+        if self.scenario.mission == "clearance":  # one task; the squad decomposes it
+            clearance = start_clearance(self, app, self.builder.lane_spacing_m)
+            self.clearances.append(clearance.id)
+            self._record_task(clearance, None)
+            return
         for strip in range(strips):
             task = app.inject_task(
                 "survey",
@@ -227,6 +235,7 @@ class SquadSimulation:
             report = app.step(now_s)
             for error in report.errors:
                 self.sim.log("error", node=name, error=error)
+        record_children(self, self.clearances)
         self._count_effort(now_s)
         self._watch_agents(now_s)
         self._check_complete(now_s)
@@ -295,6 +304,8 @@ class SquadSimulation:
         if record is None or record.done_s is not None:
             return
         record.done_s = now_s
+        if node.app is not None:
+            neutralize_follow_up(self, node.app, record)
         if record.task_type != "reacquire" or record.contact is None or node.app is None:
             return
         vehicle = node.vehicle

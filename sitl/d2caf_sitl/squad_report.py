@@ -12,6 +12,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from d2caf.tasks import TaskState
+from d2caf_sitl.clearance import tree_report
 from d2caf_sitl.report import (
     AcousticFacts,
     FaultFacts,
@@ -46,6 +47,7 @@ def simulation_report(squad: SquadSimulation, run: SquadRun) -> dict[str, Any]:
             vehicles=_vehicles(squad),
             faults=_faults(squad, run.sim_time_s),
             log_digest=run.log_digest,
+            task_tree=tree_report(squad),
         )
     )
 
@@ -61,7 +63,8 @@ def _mines(squad: SquadSimulation, states: dict[str, TaskState]) -> MineFacts:
         and record.contact.object_id in mines
         and states[key] is TaskState.DONE
     }
-    return MineFacts(len(mines), len(detected), len(identified), len(squad.contacts))
+    neutralized = len(squad.world.neutralized)
+    return MineFacts(len(mines), len(detected), len(identified), len(squad.contacts), neutralized)
 
 
 def _acoustic(squad: SquadSimulation) -> AcousticFacts:
