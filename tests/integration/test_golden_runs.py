@@ -30,6 +30,8 @@ ADDED_TO_THE_REPORT: dict[tuple[str, ...], Any] = {
     ("processes",): None,  # only a squad of processes has processes
     ("faults", "applied"): [],  # no fault in the default scenario
     ("faults", "not_reached"): [],
+    ("mines", "neutralized"): 0,  # no vehicle of the default scenario can neutralize
+    ("task_tree",): [],  # the default mission has no task tree (issue 19: survey strips)
 }
 
 
