@@ -17,11 +17,14 @@ Its rooms, each importable on its own, all re-exported here:
 - :mod:`d2caf.tasks.merge`: the merge order (a join-semilattice: every instance reaches the same
   state whatever the order of updates, duplicates included) and the ``d2caf.TaskUpdate`` form;
 - :mod:`d2caf.tasks.task_list` and :mod:`d2caf.tasks.manager`: :class:`TaskList` and
-  :class:`TaskManager`, which makes the local transitions and merges what the network says.
+  :class:`TaskManager`, which makes the local transitions and merges what the network says;
+- :mod:`d2caf.tasks.decomposition` and :mod:`d2caf.tasks.trees`: task trees (a type that
+  decomposes, :class:`Worker`, the parent's state from its children).
 """
 
 from __future__ import annotations
 
+from d2caf.tasks.decomposition import AreaSplit, Decomposition, Worker
 from d2caf.tasks.dictionary import TASK_TYPE_WIRE_NAMES, Spawn, TaskDictionary, TaskType
 from d2caf.tasks.manager import TaskManager
 from d2caf.tasks.merge import epoch_order
@@ -56,8 +59,10 @@ __all__ = [
     "TIME_OF_DAY_STEP_S",
     "TRANSITIONS",
     "WIRE_STATES",
+    "AreaSplit",
     "Cause",
     "Change",
+    "Decomposition",
     "FailReason",
     "Geometry",
     "Spawn",
@@ -70,6 +75,7 @@ __all__ = [
     "TaskState",
     "TaskTransition",
     "TaskType",
+    "Worker",
     "clock_s_from_time_of_day",
     "epoch_order",
     "time_of_day_s",
