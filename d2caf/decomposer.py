@@ -4,10 +4,12 @@ Sans-I/O, like the managers: :meth:`Decomposer.step` takes the time and returns 
 transitions to record and send. The rules of a decomposition are in
 :mod:`d2caf.tasks.decomposition`; this is the policy of one instance:
 
-- the instance that created a composite task decomposes it at once (as soon as some worker can
-  do its children); any other instance does it when it has known the task for ``grace_s``
-  (two status periods by default) and still heard no child of it: a creator that fell silent
-  does not stall the tree, and in the usual case one instance speaks for it;
+- the instance that created a composite task decomposes it at once when it has the squad's
+  table (as soon as some worker can do its children); any other instance, and a creator with
+  no table, does it when it has known the task for ``grace_s`` (two status periods by default)
+  and still heard no child of it: a creator that fell silent does not stall the tree, a creator
+  without a table has heard the squad's Status by then, and in the usual case one instance
+  speaks for the tree;
 - the workers are the squad's table when the shell gives one (:attr:`Decomposer.workers`: the
   performance models every instance shares, e.g. loaded with the mission). Without one, they
   are the vehicles this instance knows that can do the children (its own agents, and the
@@ -64,7 +66,8 @@ class Decomposer:
                 self._settled.add(task_id)
                 continue
             first_s = self._first_seen_s.setdefault(task_id, now_s)
-            if task_id.creator != self.local_id and now_s - first_s < self.grace_s:
+            waits = task_id.creator != self.local_id or self.workers is None
+            if waits and now_s - first_s < self.grace_s:
                 continue
             if workers is None:
                 workers = self._workers(tasks, agents, collaborators, now_s)

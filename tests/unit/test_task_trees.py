@@ -409,3 +409,31 @@ def test_the_creator_decomposes_at_once_and_another_instance_after_its_grace() -
     assert [t.task for t in late] == [
         dataclasses.replace(t, updated_s=221.0) for t in creator.tasks if not t.composite
     ]
+
+
+@dataclasses.dataclass
+class _Heard:
+    id: int
+    capability_bits: int | None
+
+
+class _Collaborators:
+    def __init__(self, *heard: _Heard) -> None:
+        self.heard = list(heard)
+
+    def collaborators(self) -> list[_Heard]:
+        return self.heard
+
+
+def test_without_a_table_the_creator_waits_and_splits_for_the_surveyors_it_heard() -> None:
+    tasks = TaskManager(MCM_TASKS, 5)
+    parent = clearance(tasks).task
+    decomposer = Decomposer(5, grace_s=120.0)
+    survey_bit = MCM_TASKS["survey"].capability_mask
+    heard: Any = _Collaborators(_Heard(3, survey_bit), _Heard(4, 0), _Heard(9, None))
+    assert decomposer.step(tasks, [], heard, now_s=100.0) == []  # waits for the squad's Status
+    heard.heard.append(_Heard(8, survey_bit | MCM_TASKS["reacquire"].capability_mask))
+    boxes = [t.task for t in decomposer.step(tasks, [], heard, now_s=221.0)]
+    # two surveyors at one default speed: 12 lanes, 6 each
+    assert [b.area.width_m for b in boxes if b.area] == [1000.0, 1000.0]
+    assert all(b.parent == parent.id for b in boxes)
