@@ -674,6 +674,11 @@ def definitions(draw: st.DrawFn) -> tuple[TaskTransition, float]:
         area = TaskArea(
             draw(st.floats(0, 4_092)), draw(st.floats(0, 4_092)), draw(st.floats(-720, 720))
         )
+    parent = None
+    if draw(st.booleans()):  # a child of a task tree: its parent travels too
+        parent_type = draw(st.sampled_from(MCM_TASKS.names))
+        parent_area = TaskArea(10, 10) if MCM_TASKS[parent_type].geometry is Geometry.AREA else None
+        parent = tasks.create(parent_type, 0.0, 0.0, now_s=0.0, area=parent_area).task.id
     created = tasks.create(
         task_type,
         draw(st.floats(-32_768, 32_766)),
@@ -682,6 +687,7 @@ def definitions(draw: st.DrawFn) -> tuple[TaskTransition, float]:
         area=area,
         priority=draw(st.integers(0, 7)),
         parameter=draw(st.none() | st.integers(0, 1023)),
+        parent=parent,
     )
     return created, tasks.utc_offset_s
 
@@ -695,12 +701,14 @@ def test_dictionary_round_trip_through_the_codec(
     codec = CODECS["Task"]
     decoded = codec.decode(codec.encode(created.message))
     back = MCM_TASKS.from_message(decoded, now_s=task.created_s + delay_s, utc_offset_s=offset_s)
-    assert (back.id, back.task_type, back.priority, back.parameter) == (
+    assert (back.id, back.task_type, back.priority, back.parameter, back.parent) == (
         task.id,
         task.task_type,
         task.priority,
         task.parameter,
+        task.parent,
     )
+    assert back.composite is (task.task_type == "clearance")
     assert abs(back.east_m - task.east_m) <= 1.0 and abs(back.north_m - task.north_m) <= 1.0
     assert back.created_s == pytest.approx(task.created_s, abs=1e-6 * max(1.0, task.created_s))
     assert (back.area is None) == (task.area is None)
