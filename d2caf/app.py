@@ -98,7 +98,8 @@ class Application:
         self.allocations = {allocation.agent.name: allocation for allocation in allocations}
         self._replay_saved_s: float | None = None
         self._reannounce: dict[tuple[str, TaskId], tuple[float, int]] = {}
-        self.decomposer = Decomposer(config.id, grace_s=2 * config.status_period_s)
+        grace_s = (_REANNOUNCE_SPAN_PERIODS + 1) * config.status_period_s  # a Task's repeats
+        self.decomposer = Decomposer(config.id, grace_s=grace_s)
         self.anti_entropy: AntiEntropy | None = None
         """Digests and pushes (:mod:`d2caf.anti_entropy`), when the instance has tasks and its
         message sets carry ``d2caf.Digest``."""

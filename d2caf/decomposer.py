@@ -6,8 +6,8 @@ transitions to record and send. The rules of a decomposition are in
 
 - the instance that created a composite task decomposes it at once when it has the squad's
   table (as soon as some worker can do its children); any other instance, and a creator with
-  no table, does it when it has known the task for ``grace_s`` (two status periods by default)
-  and still heard no child of it: a creator that fell silent does not stall the tree, a creator
+  no table, does it when it has known the task for ``grace_s`` (the Application gives the span
+  of a Task's repeats and one status period more: 5 periods) and still heard no child of it: a creator that fell silent does not stall the tree, a creator
   without a table has heard the squad's Status by then, and in the usual case one instance
   speaks for the tree;
 - the workers are the squad's table when the shell gives one (:attr:`Decomposer.workers`: the

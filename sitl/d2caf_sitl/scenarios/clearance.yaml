@@ -30,7 +30,9 @@ reacquisition_sensor: {range_m: 10, dwell_s: 120, p_correct_class: 0.9}
 channel:
   rate: 1
   loss: {base_loss: 0.02, range_50_m: 3000, width_m: 400}
-  tdma: {slot_s: 5, order: [1, 2, 3, 4, 5, 6]}
+  # one 10 s slot per node and status period (60 s): a node's Status and its task news share a
+  # frame (at 5 s, half the slots carried a task message alone, each paying a frame's overhead)
+  tdma: {slot_s: 10, order: [1, 2, 3, 4, 5, 6]}
 
 vehicles:
   - name: survey-1
