@@ -71,7 +71,13 @@ def start_clearance(squad: SquadSimulation, app: Application, lane_spacing_m: fl
 
 
 def record_children(squad: SquadSimulation, parents: list[TaskId]) -> None:
-    """Record the derived children (survey boxes) of the clearances that some instance made."""
+    """Record the derived children (survey boxes) of the clearances that some instance made;
+    an instance restarted by the fault plan gets the worker table again."""
+    if parents:
+        workers = squad_workers(squad.scenario)
+        for app in squad.apps.values():
+            if app.decomposer.workers is None:
+                app.decomposer.workers = workers
     for parent in parents:
         for offset in range(1, MAX_DERIVED_CHILDREN + 1):
             child_id = derived_id(parent, offset)
