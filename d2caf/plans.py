@@ -14,6 +14,8 @@ Positions are metres east/north of the squad's datum, depths metres below the su
 
 from __future__ import annotations
 
+import functools
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -124,14 +126,60 @@ def survey_legs(
 def plan_task(task: Task, params: PlanParams = PlanParams()) -> list[Waypoint]:
     """The waypoints of an MCM task (see the module documentation); ``UsageError`` for a type
     this module does not know."""
+    return list(_plan_of(task, params).points)
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """A task's plan with what its cost needs from it, worked out once per task definition."""
+
+    points: tuple[Waypoint, ...]
+    legs_m: tuple[float, ...]
+    """Length of each leg after the first point, in order (summed in the same order as
+    :func:`path_length_m`, so costs are bit for bit the same)."""
+    holding_s: float
+
+
+def _plan_of(task: Task, params: PlanParams) -> _Plan:
+    return _cached_plan(
+        task.task_type, task.east_m, task.north_m, task.area, task.parameter, params
+    )
+
+
+@functools.lru_cache(maxsize=16384)
+def _cached_plan(
+    task_type: str,
+    east_m: float,
+    north_m: float,
+    area: TaskArea | None,
+    parameter: int | None,
+    params: PlanParams,
+) -> _Plan:
+    # a plan depends only on the task's definition: allocators cost the same tasks for every
+    # teammate at every step
+    points = tuple(_make_plan(task_type, east_m, north_m, area, parameter, params))
+    legs = tuple(
+        math.hypot(b.east_m - a.east_m, b.north_m - a.north_m)
+        for a, b in itertools.pairwise(points)
+    )
+    return _Plan(points, legs, sum(point.hold_s for point in points))
+
+
+def _make_plan(
+    task_type: str,
+    east_m: float,
+    north_m: float,
+    area: TaskArea | None,
+    parameter: int | None,
+    params: PlanParams,
+) -> list[Waypoint]:
     depth = params.depth_m
-    if task.task_type == "survey":
-        area = task.area or TaskArea(0.0, 0.0)
-        spacing = float(task.parameter) if task.parameter else params.survey_lane_spacing_m
-        return survey_legs(task.east_m, task.north_m, area, spacing, depth)
-    if task.task_type == "reacquire":
+    if task_type == "survey":
+        spacing = float(parameter) if parameter else params.survey_lane_spacing_m
+        return survey_legs(east_m, north_m, area or TaskArea(0.0, 0.0), spacing, depth)
+    if task_type == "reacquire":
         half = params.inspect_box_m / 2.0
-        e, n = task.east_m, task.north_m
+        e, n = east_m, north_m
         box = [
             (e - half, n - half),
             (e + half, n - half),
@@ -144,9 +192,9 @@ def plan_task(task: Task, params: PlanParams = PlanParams()) -> list[Waypoint]:
             Waypoint(e, n, depth, hold_s=params.reacquire_dwell_s),
         ]
     holds = {"identify": params.identify_hold_s, "neutralize": params.neutralize_hold_s}
-    if task.task_type in holds:
-        return [Waypoint(task.east_m, task.north_m, depth, hold_s=holds[task.task_type])]
-    raise UsageError(f"no plan for task type {task.task_type!r}")
+    if task_type in holds:
+        return [Waypoint(east_m, north_m, depth, hold_s=holds[task_type])]
+    raise UsageError(f"no plan for task type {task_type!r}")
 
 
 def path_length_m(start: tuple[float, float], plan: list[Waypoint]) -> float:
@@ -170,8 +218,18 @@ def predict_plan(
     """Duration and energy of flying ``plan`` from ``start`` at cruise speed. Infeasible when
     ``energy_left_wh`` is given and the plan would leave less than ``reserve`` of it."""
     distance = path_length_m(start, plan)
-    moving_s = distance / model.cruise_speed_mps
     holding_s = sum(point.hold_s for point in plan)
+    return _cost(distance, holding_s, model, energy_left_wh, reserve)
+
+
+def _cost(
+    distance: float,
+    holding_s: float,
+    model: PerformanceModel,
+    energy_left_wh: float | None,
+    reserve: float,
+) -> Prediction:
+    moving_s = distance / model.cruise_speed_mps
     energy_wh = (
         moving_s * model.power_w(model.cruise_speed_mps) + holding_s * model.hotel_w
     ) / 3600
@@ -194,5 +252,12 @@ def predict_task(
     *,
     energy_left_wh: float | None = None,
 ) -> Prediction:
-    """:func:`plan_task` then :func:`predict_plan`."""
-    return predict_plan(start, plan_task(task, params), model, energy_left_wh=energy_left_wh)
+    """:func:`plan_task` then :func:`predict_plan` (the plan worked out once per task)."""
+    plan = _plan_of(task, params)
+    total = 0.0
+    if plan.points:
+        first = plan.points[0]
+        total += math.hypot(first.east_m - start[0], first.north_m - start[1])
+        for leg_m in plan.legs_m:
+            total += leg_m
+    return _cost(total, plan.holding_s, model, energy_left_wh, 0.1)

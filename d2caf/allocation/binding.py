@@ -21,9 +21,9 @@ from d2caf.allocation.base import (
     needs_doing,
     plans_estimator,
     prepare,
-    teammate_predictions,
     teammates_from,
 )
+from d2caf.allocation.prediction_cache import PredictionCache
 from d2caf.collaborators import CollaboratorManager
 from d2caf.errors import D2cafError
 from d2caf.plans import PerformanceModel
@@ -70,6 +70,8 @@ class AgentAllocation:
         self._learned: set[TaskId] = set()
         self.period_s = period_s
         self._last_s: float | None = None
+        self.predictions = PredictionCache()
+        """Teammate predictions kept between steps (recomputed only for what changed)."""
 
     def _own_model(self) -> PerformanceModel:
         model = getattr(self.agent.adapter, "performance", None)
@@ -131,7 +133,7 @@ class AgentAllocation:
             own_predictions=own,
             own_progress=adapter.progress,
             teammates=mates,
-            teammate_predictions=teammate_predictions(mates, known, models=models),
+            teammate_predictions=self.predictions.teammate_predictions(mates, known, models=models),
             announcement_period_s=self.announcement_period_s,
             capabilities=capabilities,
             own_position=None if status is None else (status.east_m, status.north_m),

@@ -9,6 +9,7 @@ that a loader can prefix its key path. The model that uses them is
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -202,8 +203,8 @@ class TdmaSchedule:
         """The length of one full round of slots."""
         return self.slot_s * len(self.order)
 
-    def _slots_of(self, node: int) -> list[int]:
-        slots = [k for k, owner in enumerate(self.order) if owner == node]
+    def _slots_of(self, node: int) -> tuple[int, ...]:
+        slots = _slot_indices(self.order, node)
         if not slots:
             raise TransportError(f"tdma: node {node} has no slot in order {self.order}")
         return slots
@@ -226,6 +227,12 @@ class TdmaSchedule:
     def next_slot_start(self, node: int, now_s: float) -> float:
         """The start of the first slot of ``node`` at or after ``now_s``."""
         return min(s for s in self._starts_near(node, now_s) if s >= now_s)
+
+
+@functools.lru_cache(maxsize=4096)
+def _slot_indices(order: tuple[int, ...], node: int) -> tuple[int, ...]:
+    # asked at every send and every wake-up of every node: worked out once per schedule
+    return tuple(k for k, owner in enumerate(order) if owner == node)
 
 
 @dataclass(frozen=True)

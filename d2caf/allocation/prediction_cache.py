@@ -1,0 +1,139 @@
+"""Teammate predictions kept from one allocation step to the next.
+
+An instance costs every open task for every teammate it hears of, at every allocation step
+(:func:`d2caf.allocation.base.teammate_predictions`). In a large squad that is most of its
+allocation time, yet a teammate's prediction changes only when what it is computed from changes:
+the teammate's broadcast position (a new ``d2caf.Status``), its performance model (a faster
+cruise seen), its energy, its capabilities, or the task's definition. :class:`PredictionCache`
+keeps, per teammate, the inputs its predictions were made from and its predictions by task
+definition; a change of the teammate's inputs drops all of its predictions, a task no longer
+open is forgotten at the next step. The function computed is pure, so a cached prediction is
+the one a fresh computation gives, and cached and fresh views decide alike.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+
+from d2caf.adapter import Prediction
+from d2caf.allocation.base import DEFAULT_PLAN, Teammate
+from d2caf.errors import UsageError
+from d2caf.plans import PerformanceModel, PlanParams, predict_task
+from d2caf.tasks import Task, TaskArea, TaskId
+
+__all__ = ["CacheStats", "PredictionCache"]
+
+_TaskKey = tuple[TaskId, str, float, float, TaskArea | None, int | None]
+_MateInputs = tuple[float, float, PerformanceModel, float | None, frozenset[str]]
+
+
+@dataclass(frozen=True)
+class CacheStats:
+    """How often a prediction came from the cache (``hits``) or was computed (``misses``)."""
+
+    hits: int
+    misses: int
+    teammates: int
+    predictions: int
+
+
+def _task_key(task: Task) -> _TaskKey:
+    """Everything of a task that its plan depends on (its state does not)."""
+    return (task.id, task.task_type, task.east_m, task.north_m, task.area, task.parameter)
+
+
+class PredictionCache:
+    """Plans-based teammate predictions, recomputed only for what changed.
+
+    :meth:`teammate_predictions` takes the arguments of, and returns what,
+    :func:`d2caf.allocation.base.teammate_predictions` returns for them.
+    """
+
+    def __init__(self, plan_params: PlanParams = DEFAULT_PLAN) -> None:
+        self.plan_params = plan_params
+        self._inputs: dict[int, _MateInputs] = {}
+        self._predictions: dict[int, dict[_TaskKey, Prediction]] = {}
+        self._hits = 0
+        self._misses = 0
+
+    @property
+    def stats(self) -> CacheStats:
+        return CacheStats(
+            self._hits,
+            self._misses,
+            len(self._inputs),
+            sum(len(by_task) for by_task in self._predictions.values()),
+        )
+
+    def teammate_predictions(
+        self,
+        teammates: Iterable[Teammate],
+        tasks: Iterable[Task],
+        *,
+        default_speed_mps: float = 1.5,
+        min_speed_mps: float = 0.3,
+        models: Mapping[int, PerformanceModel] | None = None,
+        battery_wh: float | None = None,
+    ) -> dict[tuple[int, TaskId], Prediction]:
+        """As :func:`d2caf.allocation.base.teammate_predictions` (same arguments, but the
+        plan parameters are the cache's), from the cache where the inputs did not change."""
+        out: dict[tuple[int, TaskId], Prediction] = {}
+        task_list = [(t, _task_key(t)) for t in tasks if not t.pending and not t.state.terminal]
+        heard: set[int] = set()
+        for mate in teammates:
+            heard.add(mate.vehicle_id)
+            model = (models or {}).get(mate.vehicle_id)
+            if model is None:
+                speed = mate.speed_mps
+                if speed is None or speed < min_speed_mps:
+                    speed = default_speed_mps
+                model = PerformanceModel(cruise_speed_mps=speed)
+            energy_left = None
+            if battery_wh is not None and mate.energy_pct is not None:
+                energy_left = mate.energy_pct / 100.0 * battery_wh
+            by_task = self._for_mate(
+                mate.vehicle_id,
+                (mate.east_m, mate.north_m, model, energy_left, mate.capabilities),
+                len(task_list),
+            )
+            for task, key in task_list:
+                if task.task_type not in mate.capabilities:
+                    continue
+                prediction = by_task.get(key)
+                if prediction is None:
+                    self._misses += 1
+                    prediction = by_task[key] = self._predict(
+                        task, (mate.east_m, mate.north_m), model, energy_left
+                    )
+                else:
+                    self._hits += 1
+                out[(mate.vehicle_id, task.id)] = prediction
+        for gone in set(self._inputs) - heard:  # a teammate no longer heard of
+            del self._inputs[gone]
+            del self._predictions[gone]
+        return out
+
+    def _for_mate(
+        self, vehicle_id: int, inputs: _MateInputs, open_tasks: int
+    ) -> dict[_TaskKey, Prediction]:
+        by_task = self._predictions.get(vehicle_id)
+        if by_task is None or self._inputs.get(vehicle_id) != inputs:
+            by_task = self._predictions[vehicle_id] = {}
+            self._inputs[vehicle_id] = inputs
+        elif len(by_task) > 2 * open_tasks + 16:
+            # finished tasks: their predictions are never asked again
+            by_task.clear()
+        return by_task
+
+    def _predict(
+        self,
+        task: Task,
+        position: tuple[float, float],
+        model: PerformanceModel,
+        energy_left: float | None,
+    ) -> Prediction:
+        try:
+            return predict_task(task, position, model, self.plan_params, energy_left_wh=energy_left)
+        except UsageError as exc:
+            return Prediction(False, reason=str(exc))
