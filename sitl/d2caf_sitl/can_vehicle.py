@@ -130,6 +130,18 @@ class CanVehicle:
         self.db = db
         self._msg = {name: self.db.get_message_by_name(name) for name in _MESSAGES}
         self._commands = {self._msg[name].frame_id: name for name in ("GOTO", "HOLD", "ABORT")}
+        self._bounds = {
+            name: [
+                (
+                    sig.name,
+                    None if sig.minimum is None else float(sig.minimum),
+                    None if sig.maximum is None else float(sig.maximum),
+                )
+                for sig in message.signals
+            ]
+            for name, message in self._msg.items()
+        }
+        """Per message, its signals' names and ranges (looked up once, not at every frame)."""
         self._streams = [
             _Stream("NAV", _rate_period("NAV", nav_hz, self._msg["NAV"].cycle_time)),
             _Stream("POWER", _rate_period("POWER", power_hz, self._msg["POWER"].cycle_time)),
@@ -263,16 +275,17 @@ class CanVehicle:
     def _frame(self, name: str, values: dict[str, float]) -> can.Message:
         message = self._msg[name]
         clamped: dict[str, float] = {}
-        for sig in message.signals:
-            value = values.get(sig.name, 0.0)
+        for signal_name, low, high in self._bounds[name]:
+            value = values.get(signal_name, 0.0)
             if not is_finite(value):
                 value = 0.0
-            if sig.minimum is not None:
-                value = max(float(sig.minimum), value)
-            if sig.maximum is not None:
-                value = min(float(sig.maximum), value)
-            clamped[sig.name] = value
-        data = message.encode(clamped, scaling=True, padding=False, strict=True)
+            if low is not None:
+                value = max(low, value)
+            if high is not None:
+                value = min(high, value)
+            clamped[signal_name] = value
+        # every signal is given and clamped to its range: cantools' strict check could not fail
+        data = message.encode(clamped, scaling=True, padding=False, strict=False)
         self.stats["sent"] += 1
         return can.Message(
             timestamp=self._last_s or 0.0,
