@@ -54,6 +54,10 @@ class PredictionCache:
         self.plan_params = plan_params
         self._inputs: dict[int, _MateInputs] = {}
         self._predictions: dict[int, dict[_TaskKey, Prediction]] = {}
+        self._last: dict[
+            int, tuple[_MateInputs, tuple[_TaskKey, ...], dict[tuple[int, TaskId], Prediction]]
+        ] = {}
+        """Per teammate, its inputs, the open tasks and its part of the last answer."""
         self._hits = 0
         self._misses = 0
 
@@ -80,6 +84,7 @@ class PredictionCache:
         plan parameters are the cache's), from the cache where the inputs did not change."""
         out: dict[tuple[int, TaskId], Prediction] = {}
         task_list = [(t, _task_key(t)) for t in tasks if not t.pending and not t.state.terminal]
+        keys = tuple(key for _, key in task_list)
         heard: set[int] = set()
         for mate in teammates:
             heard.add(mate.vehicle_id)
@@ -92,11 +97,15 @@ class PredictionCache:
             energy_left = None
             if battery_wh is not None and mate.energy_pct is not None:
                 energy_left = mate.energy_pct / 100.0 * battery_wh
-            by_task = self._for_mate(
-                mate.vehicle_id,
-                (mate.east_m, mate.north_m, model, energy_left, mate.capabilities),
-                len(task_list),
-            )
+            inputs = (mate.east_m, mate.north_m, model, energy_left, mate.capabilities)
+            last = self._last.get(mate.vehicle_id)
+            if last is not None and last[0] == inputs and last[1] == keys:
+                # the same teammate and the same open tasks as last time: the same answer
+                self._hits += len(last[2])
+                out.update(last[2])
+                continue
+            by_task = self._for_mate(mate.vehicle_id, inputs, len(task_list))
+            mate_out: dict[tuple[int, TaskId], Prediction] = {}
             for task, key in task_list:
                 if task.task_type not in mate.capabilities:
                     continue
@@ -108,10 +117,13 @@ class PredictionCache:
                     )
                 else:
                     self._hits += 1
-                out[(mate.vehicle_id, task.id)] = prediction
+                mate_out[(mate.vehicle_id, task.id)] = prediction
+            self._last[mate.vehicle_id] = (inputs, keys, mate_out)
+            out.update(mate_out)
         for gone in set(self._inputs) - heard:  # a teammate no longer heard of
             del self._inputs[gone]
             del self._predictions[gone]
+            self._last.pop(gone, None)
         return out
 
     def _for_mate(

@@ -1,0 +1,33 @@
+"""Large generated squads in the simulator: the largest the message set carries completes a
+short mission; a squad beyond it is refused when it loads, naming the limit."""
+
+from __future__ import annotations
+
+import pytest
+
+from d2caf.errors import ConfigError
+from d2caf_sitl.scenario import load_scenario
+from d2caf_sitl.scenario_generated import LARGEST_SQUAD, generated_scenario
+from d2caf_sitl.squad import SquadSimulation
+
+
+def test_the_largest_generated_squad_runs_a_short_mission_to_completion() -> None:
+    # little sea and few mines per vehicle: every vehicle and instance of the squad is there,
+    # the mission is short
+    document = generated_scenario(
+        LARGEST_SQUAD, area_per_vehicle_m2=20_000.0, mines_per_vehicle=0.1, duration_s=7200.0
+    )
+    squad = SquadSimulation(load_scenario(document), seed=1)
+    assert len(squad.apps) == LARGEST_SQUAD + 1  # the vehicles and the gateway
+    run = squad.run()
+    assert run.mission_complete_s is not None, "the mission did not complete"
+    types = {record.task_type for record in run.tasks.values()}
+    assert {"survey", "reacquire"} <= types
+    assert all(
+        record.done_s is not None for record in run.tasks.values() if record.task_type == "survey"
+    )
+
+
+def test_a_squad_of_100_is_refused_at_load_naming_the_node_id_limit() -> None:
+    with pytest.raises(ConfigError, match=r"node_id: expected a whole number in 1\.\.62"):
+        load_scenario(generated_scenario(100))
