@@ -29,7 +29,9 @@ def _one(name: str, until_s: float | None, seed: int) -> dict[str, Any]:
         scenario = load_scenario(str(files("d2caf_sitl") / "scenarios" / f"{name}.yaml"))
     squad = SquadSimulation(scenario, seed=seed)
     start = time.perf_counter()
+    cpu0 = time.process_time()
     result = squad.run(until_s)
+    cpu_s = time.process_time() - cpu0
     wall_s = time.perf_counter() - start
     return {
         "scenario": name,
@@ -38,6 +40,8 @@ def _one(name: str, until_s: float | None, seed: int) -> dict[str, Any]:
         "sim_time_s": result.sim_time_s,
         "wall_time_s": wall_s,
         "speedup": result.sim_time_s / wall_s,
+        "cpu_time_s": cpu_s,
+        "cpu_speedup": result.sim_time_s / cpu_s,
         "mission_complete_s": result.mission_complete_s,
         "events": squad.sim.events_run,
     }
@@ -50,7 +54,17 @@ def run(options: Options) -> dict[str, Any]:
     ]
     rows = [_one(name, until_s, seed=1) for name, until_s in cases]
     table = Table(title="simulated time / wall time (one process, one core)")
-    for column in ("scenario", "vehicles", "instances", "simulated", "wall", "x real time"):
+    columns = (
+        "scenario",
+        "vehicles",
+        "instances",
+        "simulated",
+        "wall",
+        "x real time",
+        "CPU",
+        "x (CPU)",
+    )
+    for column in columns:
         table.add_column(column, justify="left" if column == "scenario" else "right")
     for row in rows:
         table.add_row(
@@ -60,7 +74,13 @@ def run(options: Options) -> dict[str, Any]:
             f"{row['sim_time_s'] / 3600:.2f} h",
             f"{row['wall_time_s']:.1f} s",
             f"{row['speedup']:.0f}x",
+            f"{row['cpu_time_s']:.1f} s",
+            f"{row['cpu_speedup']:.0f}x",
         )
     options.console.print(table)
-    options.console.print("goal: the default scenario at >= 1000x real time")
+    options.console.print(
+        "goal: the default scenario at >= 1000x real time; x (CPU) is simulated time over the "
+        "process's CPU time (time.process_time), less sensitive to other work on the machine "
+        "(benchmarks.scale has the squad sizes)"
+    )
     return {"runs": rows}

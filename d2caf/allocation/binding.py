@@ -19,7 +19,6 @@ from d2caf.allocation.base import (
     Allocator,
     DecisionKind,
     needs_doing,
-    plans_estimator,
     prepare,
     teammates_from,
 )
@@ -137,7 +136,7 @@ class AgentAllocation:
             announcement_period_s=self.announcement_period_s,
             capabilities=capabilities,
             own_position=None if status is None else (status.east_m, status.north_m),
-            estimate=plans_estimator(models, capabilities=capability_map),
+            estimate=self.predictions.estimator(models, capabilities=capability_map),
         )
 
     def step(

@@ -17,7 +17,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 from d2caf.adapter import Prediction
-from d2caf.allocation.base import DEFAULT_PLAN, Teammate
+from d2caf.allocation.base import DEFAULT_PLAN, Estimator, Teammate, plans_estimator
 from d2caf.errors import UsageError
 from d2caf.plans import PerformanceModel, PlanParams, predict_task
 from d2caf.tasks import Task, TaskArea, TaskId
@@ -26,6 +26,12 @@ __all__ = ["CacheStats", "PredictionCache"]
 
 _TaskKey = tuple[TaskId, str, float, float, TaskArea | None, int | None]
 _MateInputs = tuple[float, float, PerformanceModel, float | None, frozenset[str]]
+_Signature = tuple[PerformanceModel | None, frozenset[str]]
+_EstimateKey = tuple[float, float, TaskId, str, float, float, TaskArea | None, int | None]
+
+ESTIMATES_PER_VEHICLE = 20_000
+"""Estimates kept per vehicle (from task positions: chained plans ask the same legs again);
+beyond it the vehicle's table starts afresh, which bounds the memory of a long mission."""
 
 
 @dataclass(frozen=True)
@@ -58,6 +64,7 @@ class PredictionCache:
             int, tuple[_MateInputs, tuple[_TaskKey, ...], dict[tuple[int, TaskId], Prediction]]
         ] = {}
         """Per teammate, its inputs, the open tasks and its part of the last answer."""
+        self._estimates: dict[int, tuple[_Signature, dict[_EstimateKey, Prediction]]] = {}
         self._hits = 0
         self._misses = 0
 
@@ -125,6 +132,37 @@ class PredictionCache:
             del self._predictions[gone]
             self._last.pop(gone, None)
         return out
+
+    def estimator(
+        self,
+        models: Mapping[int, PerformanceModel],
+        *,
+        capabilities: Mapping[int, frozenset[str]],
+    ) -> Estimator:
+        """As :func:`d2caf.allocation.base.plans_estimator` (with the cache's plan parameters),
+        remembering its answers per vehicle while the vehicle's model and capabilities stay."""
+        fresh = plans_estimator(models, capabilities=capabilities, plan_params=self.plan_params)
+        tables: dict[int, dict[_EstimateKey, Prediction]] = {}
+        for vehicle_id in models.keys() | capabilities.keys():
+            signature = (models.get(vehicle_id), capabilities.get(vehicle_id, frozenset()))
+            kept = self._estimates.get(vehicle_id)
+            if kept is None or kept[0] != signature or len(kept[1]) > ESTIMATES_PER_VEHICLE:
+                kept = self._estimates[vehicle_id] = (signature, {})
+            tables[vehicle_id] = kept[1]
+        for gone in self._estimates.keys() - tables.keys():
+            del self._estimates[gone]
+
+        def estimate(vehicle_id: int, east_m: float, north_m: float, task: Task) -> Prediction:
+            table = tables.get(vehicle_id)
+            if table is None:
+                return fresh(vehicle_id, east_m, north_m, task)
+            key = (east_m, north_m, *_task_key(task))
+            prediction = table.get(key)
+            if prediction is None:
+                prediction = table[key] = fresh(vehicle_id, east_m, north_m, task)
+            return prediction
+
+        return estimate
 
     def _for_mate(
         self, vehicle_id: int, inputs: _MateInputs, open_tasks: int

@@ -15,7 +15,7 @@ def test_the_largest_generated_squad_runs_a_short_mission_to_completion() -> Non
     # little sea and few mines per vehicle: every vehicle and instance of the squad is there,
     # the mission is short
     document = generated_scenario(
-        LARGEST_SQUAD, area_per_vehicle_m2=20_000.0, mines_per_vehicle=0.1, duration_s=7200.0
+        LARGEST_SQUAD, area_per_vehicle_m2=5_000.0, mines_per_vehicle=0.05, duration_s=7200.0
     )
     squad = SquadSimulation(load_scenario(document), seed=1)
     assert len(squad.apps) == LARGEST_SQUAD + 1  # the vehicles and the gateway

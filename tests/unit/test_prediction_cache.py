@@ -8,7 +8,7 @@ from typing import Any
 from hypothesis import given
 from hypothesis import strategies as st
 
-from d2caf.allocation.base import Teammate, teammate_predictions
+from d2caf.allocation.base import Teammate, plans_estimator, teammate_predictions
 from d2caf.allocation.prediction_cache import PredictionCache
 from d2caf.plans import PerformanceModel, plan_task, predict_plan, predict_task
 from d2caf.tasks import Task, TaskArea, TaskId, TaskState
@@ -131,6 +131,29 @@ def test_cached_predictions_equal_fresh_ones_after_any_sequence_of_changes(
         )
         assert cached == fresh
         assert list(cached) == list(fresh)  # the same order too
+        check_estimates(cache, listed, list(tasks.values()), models)
+
+
+def check_estimates(
+    cache: PredictionCache,
+    mates: list[Teammate],
+    tasks: list[Task],
+    models: dict[int, PerformanceModel],
+) -> None:
+    """The cached estimator answers as plans_estimator, from the teammates' positions and from
+    every task's (the legs of a chained plan)."""
+    every_model = {m.vehicle_id: models.get(m.vehicle_id, PerformanceModel()) for m in mates}
+    capabilities = {m.vehicle_id: m.capabilities for m in mates}
+    cached = cache.estimator(every_model, capabilities=capabilities)
+    fresh = plans_estimator(every_model, capabilities=capabilities)
+    starts = [(m.east_m, m.north_m) for m in mates] + [(t.east_m, t.north_m) for t in tasks]
+    for vehicle_id in [*capabilities, 99]:  # 99: a vehicle without a model
+        for task_ in tasks:
+            if task_.task_type == "unknown-type" or task_.pending:
+                continue
+            for east_m, north_m in starts:
+                expected = fresh(vehicle_id, east_m, north_m, task_)
+                assert cached(vehicle_id, east_m, north_m, task_) == expected
 
 
 def test_nothing_is_computed_again_when_nothing_changed() -> None:
