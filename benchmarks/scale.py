@@ -130,7 +130,7 @@ def _print(options: Options, rows: Sequence[Mapping[str, Any]], exponent: float 
         table.add_column(column, justify="left" if column == "scenario" else "right")
     for row in rows:
         if "refused" in row:
-            table.add_row(row["scenario"], "", "", "", "refused", "", "", "", row["refused"])
+            table.add_row(row["scenario"], "", "", "", "refused", "", "", "", "see below")
             continue
         target = TARGETS.get(row["scenario"])
         complete = row["mission_complete_s"]
@@ -146,6 +146,9 @@ def _print(options: Options, rows: Sequence[Mapping[str, Any]], exponent: float 
             "running" if complete is None else f"done at {complete / 3600:.2f} h",
         )
     options.console.print(table)
+    for row in rows:
+        if "refused" in row:
+            options.console.print(f"{row['scenario']} refused at load: {row['refused']}")
     shown = "n/a" if exponent is None else f"V^{exponent:.2f}"
     options.console.print(
         f"CPU per simulated hour grows as {shown} over the generated squads that ran "

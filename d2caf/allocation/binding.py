@@ -70,6 +70,7 @@ class AgentAllocation:
         self.period_s = period_s
         self._last_s: float | None = None
         self.predictions = PredictionCache()
+        self._models: dict[float, PerformanceModel] = {}
         """Teammate predictions kept between steps (recomputed only for what changed)."""
 
     def _own_model(self) -> PerformanceModel:
@@ -119,7 +120,10 @@ class AgentAllocation:
         for mate in mates:
             seen_mps = self._cruise_mps.get(mate.vehicle_id, 0.0)
             cruise_mps = seen_mps if seen_mps >= _MIN_CRUISE_MPS else _DEFAULT_MPS
-            models[mate.vehicle_id] = PerformanceModel(cruise_speed_mps=cruise_mps)
+            model = self._models.get(cruise_mps)
+            if model is None:  # one model per speed seen, not one per teammate and step
+                model = self._models[cruise_mps] = PerformanceModel(cruise_speed_mps=cruise_mps)
+            models[mate.vehicle_id] = model
         own_id = self.agent.vehicle_id
         models[own_id] = self._own_model()
         capability_map = {mate.vehicle_id: mate.capabilities for mate in mates}

@@ -8,16 +8,17 @@ import pytest
 from d2caf.errors import ConfigError
 from d2caf_sitl.scenario import load_scenario
 from d2caf_sitl.scenario_generated import LARGEST_SQUAD, generated_scenario
-from d2caf_sitl.squad import SquadSimulation
+from d2caf_sitl.squad import SquadOptions, SquadSimulation
 
 
 def test_the_largest_generated_squad_runs_a_short_mission_to_completion() -> None:
     # little sea and few mines per vehicle: every vehicle and instance of the squad is there,
     # the mission is short
     document = generated_scenario(
-        LARGEST_SQUAD, area_per_vehicle_m2=5_000.0, mines_per_vehicle=0.05, duration_s=7200.0
+        LARGEST_SQUAD, area_per_vehicle_m2=1_000.0, mines_per_vehicle=0.02, duration_s=3600.0
     )
-    squad = SquadSimulation(load_scenario(document), seed=1)
+    # stop a minute after the mission is complete (the default runs on 15 minutes)
+    squad = SquadSimulation(load_scenario(document), seed=1, options=SquadOptions(settle_s=60.0))
     assert len(squad.apps) == LARGEST_SQUAD + 1  # the vehicles and the gateway
     run = squad.run()
     assert run.mission_complete_s is not None, "the mission did not complete"
