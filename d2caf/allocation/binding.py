@@ -19,11 +19,10 @@ from d2caf.allocation.base import (
     Allocator,
     DecisionKind,
     needs_doing,
-    plans_estimator,
     prepare,
-    teammate_predictions,
     teammates_from,
 )
+from d2caf.allocation.prediction_cache import PredictionCache
 from d2caf.collaborators import CollaboratorManager
 from d2caf.errors import D2cafError
 from d2caf.plans import PerformanceModel
@@ -70,6 +69,9 @@ class AgentAllocation:
         self._learned: set[TaskId] = set()
         self.period_s = period_s
         self._last_s: float | None = None
+        self.predictions = PredictionCache()
+        self._models: dict[float, PerformanceModel] = {}
+        """Teammate predictions kept between steps (recomputed only for what changed)."""
 
     def _own_model(self) -> PerformanceModel:
         model = getattr(self.agent.adapter, "performance", None)
@@ -118,7 +120,10 @@ class AgentAllocation:
         for mate in mates:
             seen_mps = self._cruise_mps.get(mate.vehicle_id, 0.0)
             cruise_mps = seen_mps if seen_mps >= _MIN_CRUISE_MPS else _DEFAULT_MPS
-            models[mate.vehicle_id] = PerformanceModel(cruise_speed_mps=cruise_mps)
+            model = self._models.get(cruise_mps)
+            if model is None:  # one model per speed seen, not one per teammate and step
+                model = self._models[cruise_mps] = PerformanceModel(cruise_speed_mps=cruise_mps)
+            models[mate.vehicle_id] = model
         own_id = self.agent.vehicle_id
         models[own_id] = self._own_model()
         capability_map = {mate.vehicle_id: mate.capabilities for mate in mates}
@@ -131,11 +136,11 @@ class AgentAllocation:
             own_predictions=own,
             own_progress=adapter.progress,
             teammates=mates,
-            teammate_predictions=teammate_predictions(mates, known, models=models),
+            teammate_predictions=self.predictions.teammate_predictions(mates, known, models=models),
             announcement_period_s=self.announcement_period_s,
             capabilities=capabilities,
             own_position=None if status is None else (status.east_m, status.north_m),
-            estimate=plans_estimator(models, capabilities=capability_map),
+            estimate=self.predictions.estimator(models, capabilities=capability_map),
         )
 
     def step(
