@@ -58,6 +58,7 @@ def message_sets() -> dict[str, MessageSet]:
 # Files whose tests run for minutes of wall time (processes on the wall clock, whole missions):
 # started first, so that xdist's workers do not end the run waiting on one of them alone.
 _LONG_RUNNING_FILES = (
+    "test_scale_squad.py",
     "test_examples.py",
     "test_micromodem_squad_processes.py",
     "test_squad_processes.py",
