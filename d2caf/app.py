@@ -39,6 +39,7 @@ from d2caf.plugins import PluginRegistry
 from d2caf.plugins import registry as default_plugins
 from d2caf.tasks import Task, TaskArea, TaskId, TaskManager, TaskTransition
 from d2caf.transport import Transport
+from d2caf.waterspace import RESERVATION_KEY, RESERVATION_QUEUE_POLICY, attach
 from d2caf.world import Event, MemoryStore, Store, WorldModel
 
 __all__ = ["AppReport", "Application"]
@@ -104,6 +105,7 @@ class Application:
         if tasks is not None and DIGEST_KEY in carried:
             settings = AntiEntropySettings.for_status_period(config.status_period_s)
             self.anti_entropy = AntiEntropy(config.id, settings)
+        self.waterspace = attach(self, config.waterspace, config.status_period_s)
         self._closed = False
 
     # -- composition ------------------------------------------------------------------------------
@@ -228,6 +230,8 @@ class Application:
                 for transition in decided.transitions:
                     events.append(self._task_event(transition.task, now_s, self.id, agent.name))
                     outgoing.append((transition.key, transition.message))
+        if self.waterspace is not None:
+            outgoing.extend(self.waterspace.step(now_s, self.agents, self.tasks))
         if events:
             report.recorded = self.world.record(events)  # durable before anything is sent
         for key, message in outgoing:
@@ -350,10 +354,14 @@ class Application:
             # shortly before: catch it up on everything whose repeats were not over by then
             horizon_s = self.config.status_period_s * (_REANNOUNCE_SPAN_PERIODS + 1)
             self._catch_up(before.last_heard_s - horizon_s, now_s)
+            if self.waterspace is not None:
+                self.waterspace.catch_up(now_s)
         events = self._collaborator_events(changes)
         self.coalition.on_heard(source, now_s)
         if key == "d2caf.Sync":
             self.coalition.on_sync(message, now_s)
+        elif key == RESERVATION_KEY and self.waterspace is not None:
+            self.waterspace.heard(message, now_s)
         elif key == DIGEST_KEY and self.anti_entropy is not None:
             self.anti_entropy.heard_digest(message, source=source, now_s=now_s)
         elif self.tasks is not None and key in ("d2caf.Task", "d2caf.TaskUpdate"):
@@ -561,6 +569,7 @@ def _stream(
         frames.resume({int(k): int(v) for k, v in replay.items()})
     policies = {key: QueuePolicy(**policy) for key, policy in stream.queues.items()}
     policies.setdefault(DIGEST_KEY, DIGEST_QUEUE_POLICY)
+    policies.setdefault(RESERVATION_KEY, RESERVATION_QUEUE_POLICY)
     return DataStream(
         stream.name,
         transport,

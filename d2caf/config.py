@@ -54,6 +54,8 @@ from d2caf.errors import ConfigError
 from d2caf.plugins import PluginRegistry
 from d2caf.plugins import registry as default_plugins
 from d2caf.validation import Choice, Duration, Integer, Node, Text, show
+from d2caf.waterspace import WaterspaceSettings
+from d2caf.waterspace_config import read_waterspace
 from d2caf.yamlfile import read_yaml
 
 __all__ = [
@@ -86,6 +88,7 @@ _TOP_KEYS = {
     "agents",
     "rpc",
     "status_period_s",
+    "waterspace",
 }
 _NODE_ID = Integer(at_least=0, at_most=62)
 
@@ -135,6 +138,8 @@ class InstanceConfig:
     status_period_s: float = 60.0
     allocation_period_s: float = 10.0
     """How often each agent's allocator decides (``allocator.period_s``)."""
+    waterspace: WaterspaceSettings | None = None
+    """Waterspace management and no-go zones (``d2caf.waterspace_config``); None: none."""
 
     @property
     def topside(self) -> bool:
@@ -180,6 +185,7 @@ def parse_config(
         dictionary_node.fail("missing: an instance with agents needs one")
     rpc = read_rpc(root["rpc"], base, environ) if root["rpc"].present else None
     status_period_s = root["status_period_s"].read(Duration(), default=60.0)
+    waterspace = read_waterspace(root["waterspace"]) if root["waterspace"].given else None
     root.problems.raise_if_any(ConfigError)
     return InstanceConfig(
         id=instance_id,
@@ -196,6 +202,7 @@ def parse_config(
         rpc=rpc,
         status_period_s=status_period_s,
         allocation_period_s=period_s,
+        waterspace=waterspace,
     )
 
 

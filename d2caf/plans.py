@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 from d2caf.adapter import Prediction
 from d2caf.errors import UsageError
@@ -23,6 +24,7 @@ from d2caf.numbers import is_finite
 from d2caf.tasks import Task, TaskArea
 
 __all__ = [
+    "Avoidance",
     "PerformanceModel",
     "PlanParams",
     "Waypoint",
@@ -44,6 +46,13 @@ class Waypoint:
     hold_s: float = 0.0
 
 
+class Avoidance(Protocol):
+    """What keeps a vehicle's plans out of water it must not enter (``d2caf.waterspace``): it
+    may add waypoints to go around, and refuses (``UsageError``) a plan it cannot allow."""
+
+    def detour(self, plan: list[Waypoint]) -> list[Waypoint]: ...
+
+
 @dataclass(frozen=True)
 class PlanParams:
     """How a vehicle does MCM tasks (the integrator's numbers for their vehicle)."""
@@ -56,6 +65,8 @@ class PlanParams:
     reacquire_dwell_s: float = 120.0
     identify_hold_s: float = 300.0
     neutralize_hold_s: float = 600.0
+    avoid: Avoidance | None = None
+    """Routes every plan around reserved and no-go water (None: straight lines)."""
 
     def __post_init__(self) -> None:
         for name in (
@@ -122,8 +133,13 @@ def survey_legs(
 
 
 def plan_task(task: Task, params: PlanParams = PlanParams()) -> list[Waypoint]:
-    """The waypoints of an MCM task (see the module documentation); ``UsageError`` for a type
-    this module does not know."""
+    """The waypoints of an MCM task (see the module documentation), routed by ``params.avoid``
+    when given; ``UsageError`` for a type this module does not know, or a plan it refuses."""
+    plan = _mcm_plan(task, params)
+    return plan if params.avoid is None else params.avoid.detour(plan)
+
+
+def _mcm_plan(task: Task, params: PlanParams) -> list[Waypoint]:
     depth = params.depth_m
     if task.task_type == "survey":
         area = task.area or TaskArea(0.0, 0.0)

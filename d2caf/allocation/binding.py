@@ -28,6 +28,7 @@ from d2caf.collaborators import CollaboratorManager
 from d2caf.errors import D2cafError
 from d2caf.plans import PerformanceModel
 from d2caf.tasks import TaskDictionary, TaskId, TaskManager, TaskState, TaskTransition
+from d2caf.waterspace import Waterspace, plan_params_of
 
 __all__ = ["AgentAllocation", "AllocationStep"]
 
@@ -70,6 +71,8 @@ class AgentAllocation:
         self._learned: set[TaskId] = set()
         self.period_s = period_s
         self._last_s: float | None = None
+        self.waterspace: Waterspace | None = None
+        """Screens starts into others' waterspace and yields by its rule (d2caf.waterspace)."""
 
     def _own_model(self) -> PerformanceModel:
         model = getattr(self.agent.adapter, "performance", None)
@@ -101,6 +104,10 @@ class AgentAllocation:
                     own[task.id] = adapter.predict(task, now_s)
                 except D2cafError as exc:
                     own[task.id] = Prediction(False, reason=str(exc))
+        if self.waterspace is not None:  # no start into another vehicle's water
+            vehicle, running = self.agent.vehicle_id, adapter.progress.task_id
+            params = plan_params_of(adapter)
+            own = self.waterspace.screen(vehicle, own, known, params, now_s, running=running)
         mates = teammates_from(
             collaborators.collaborators(),
             self.dictionary,
@@ -149,7 +156,12 @@ class AgentAllocation:
             return out
         self._last_s = now_s
         try:
-            decisions = self.allocator.decide(self.view(tasks, collaborators, now_s))
+            decisions = []
+            if self.waterspace is not None:
+                running = self.agent.adapter.progress.task_id
+                decisions = self.waterspace.yields(self.agent.vehicle_id, running, now_s)
+            if not decisions:
+                decisions = self.allocator.decide(self.view(tasks, collaborators, now_s))
         except D2cafError as exc:
             out.errors.append(f"{self.agent.name}: allocator: {exc}")
             return out

@@ -11,6 +11,9 @@ Fields only one path can know, ``None`` in the other:
 
 - ``log_digest`` (simulator only): the digest of the kernel's event log, the same for a scenario
   and a seed every time; processes on a wall clock keep no such log.
+- ``waterspace`` (simulator only, with a scenario's ``waterspace`` section): separation of
+  every vehicle pair, intrusions into live reservations and no-go violations, from the true
+  tracks (:mod:`d2caf_sitl.waterspace_watch`); the processes know no true track.
 - ``faults.tasks_lost_with_instance`` (simulator only): tasks that died with their creator before
   any other instance heard of them. The simulator sees every instance's task table at the
   instant of a kill; a SIGKILLed process takes what it alone knew with it, and nobody can ask.
@@ -70,7 +73,11 @@ TASK_STATE_ORDER: tuple[TaskState, ...] = (
 one task, the report counts the most advanced (done beats failed, a failed task may be retried
 and done by another vehicle)."""
 
-ONLY_IN_SIMULATOR: tuple[str, ...] = ("log_digest", "faults.tasks_lost_with_instance")
+ONLY_IN_SIMULATOR: tuple[str, ...] = (
+    "log_digest",
+    "faults.tasks_lost_with_instance",
+    "waterspace",
+)
 """Report fields (dotted paths) that ``d2caf squad`` cannot know: ``None`` there."""
 
 ONLY_IN_PROCESSES: tuple[str, ...] = ("processes",)
@@ -200,6 +207,9 @@ class RunFacts:
     faults: FaultFacts
     log_digest: str | None = None
     processes: ProcessFacts | None = None
+    waterspace: Mapping[str, Any] | None = None
+    """The waterspace measures (:mod:`d2caf_sitl.waterspace_watch`) of a scenario with a
+    ``waterspace`` section, simulator only."""
 
 
 def build_report(facts: RunFacts) -> dict[str, Any]:
@@ -254,6 +264,7 @@ def build_report(facts: RunFacts) -> dict[str, Any]:
             "not_reached": list(facts.faults.not_reached),
         },
         "processes": None if facts.processes is None else _processes(facts.processes),
+        "waterspace": None if facts.waterspace is None else dict(facts.waterspace),
     }
 
 

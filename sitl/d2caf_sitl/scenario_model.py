@@ -19,6 +19,7 @@ from d2caf_sitl.channel_config import ChannelConfig
 from d2caf_sitl.faults import Fault
 from d2caf_sitl.mcm_world import McmWorld, ReacquisitionSensor, SurveySonar, WorldArea, WorldObject
 from d2caf_sitl.scenario_faults import plan_faults, read_fault
+from d2caf_sitl.scenario_waterspace import ScenarioWaterspace
 from d2caf_sitl.vehicle import Vehicle, VehicleSpec, VehicleState
 
 __all__ = [
@@ -107,6 +108,8 @@ class Scenario:
     reacquisition_sensor: Mapping[str, Any] = field(default_factory=dict)
     faults: tuple[Fault, ...] = ()
     """The fault plan (the ``faults`` section), in mission time order."""
+    waterspace: ScenarioWaterspace | None = None
+    """Waterspace management and its measures (the ``waterspace`` section); None: neither."""
 
     def vehicle(self, name: str) -> VehicleConfig:
         for v in self.vehicles:

@@ -44,6 +44,7 @@ from d2caf_sitl.scenario_model import (
     StartPose,
     VehicleConfig,
 )
+from d2caf_sitl.scenario_waterspace import read_scenario_waterspace
 from d2caf_sitl.vehicle import VehicleSpec
 
 __all__ = ["read_scenario"]
@@ -92,6 +93,7 @@ _TOP_KEYS = (
     "channel",
     "vehicles",
     "faults",
+    "waterspace",
 )
 _SPEC_KEYS = (
     "max_speed_mps",
@@ -142,6 +144,7 @@ def read_scenario(root: Node) -> Scenario | None:
     world = _world(root, area, sonar)
     channel = read_channel(root["channel"], nodes)
     faults = read_faults(root["faults"], checked) if checked is not None else ()
+    waterspace = read_scenario_waterspace(root["waterspace"])
     if root.problems or area is None or channel is None or world is None:
         return None
     assert sonar is not None and reacquisition is not None
@@ -161,6 +164,7 @@ def read_scenario(root: Node) -> Scenario | None:
         survey_sonar=sonar,
         reacquisition_sensor=reacquisition,
         faults=faults,
+        waterspace=waterspace,
     )
 
 

@@ -48,6 +48,7 @@ from d2caf_sitl.squad_build import (
     instance_document,
 )
 from d2caf_sitl.squad_faults import SimFaults
+from d2caf_sitl.waterspace_watch import bodies, watch_for
 
 __all__ = [
     "DATUM",
@@ -140,6 +141,8 @@ class SquadSimulation:
         self.nodes: dict[str, SimNode]
         self.apps: dict[str, Application]
         self.nodes, self.apps = self.builder.build()
+        self.waterspace_watch = watch_for(scenario)
+        """The waterspace measures, for a scenario with a ``waterspace`` section."""
 
     # -- faults (see d2caf_sitl.squad_faults) ---------------------------------------------------
     def kill(self, name: str) -> None:
@@ -228,6 +231,8 @@ class SquadSimulation:
             for error in report.errors:
                 self.sim.log("error", node=name, error=error)
         self._count_effort(now_s)
+        if self.waterspace_watch is not None:
+            self.waterspace_watch.sample(now_s, bodies(self.nodes.values()), self.apps)
         self._watch_agents(now_s)
         self._check_complete(now_s)
 

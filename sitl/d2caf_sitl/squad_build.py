@@ -20,6 +20,7 @@ killed instance is restarted (:mod:`d2caf_sitl.squad_faults`).
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -240,6 +241,8 @@ class SquadBuilder:
             frame_bytes=self.frame_bytes,
             adapter_params=self.plugin_params,
         )
+        if self.scenario.waterspace is not None:
+            document["waterspace"] = self.scenario.waterspace.instance_section()
         instance = parse_config(document, f"scenario {self.scenario.name}: {config.name}")
         adapters = {agent.name: adapter for agent, adapter in agents if adapter is not None}
         return Application.build(
@@ -274,6 +277,9 @@ class SquadBuilder:
         assert spec is not None
         model = PerformanceModel(spec.cruise_speed_mps, spec.hotel_w, spec.propulsion_w)
         plan = PlanParams(survey_lane_spacing_m=self.lane_spacing_m, reacquire_dwell_s=self.dwell_s)
+        if self.scenario.waterspace is not None:  # roles may work in depth bands of their own
+            depth_m = self.scenario.waterspace.depth_for(config.role, plan.depth_m)
+            plan = dataclasses.replace(plan, depth_m=depth_m)
         return model, plan
 
     def vehicle_node(self, config: VehicleConfig) -> SimNode:

@@ -46,6 +46,7 @@ def simulation_report(squad: SquadSimulation, run: SquadRun) -> dict[str, Any]:
             vehicles=_vehicles(squad),
             faults=_faults(squad, run.sim_time_s),
             log_digest=run.log_digest,
+            waterspace=None if squad.waterspace_watch is None else squad.waterspace_watch.summary(),
         )
     )
 

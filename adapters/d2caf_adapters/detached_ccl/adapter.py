@@ -16,7 +16,7 @@ from typing import Any
 
 from d2caf.adapter import Poll, Prediction, VehicleAdapter, VehicleStatus
 from d2caf.errors import AdapterError, ConfigError, D2cafError, TransportError
-from d2caf.plans import PerformanceModel, PlanParams, Waypoint, predict_plan
+from d2caf.plans import Avoidance, PerformanceModel, PlanParams, Waypoint, predict_plan
 from d2caf.tasks import FailReason, Task
 from d2caf.transport import Received, Transport
 from d2caf_adapters.detached_ccl.redirects import (
@@ -174,6 +174,10 @@ class CclAdapter(VehicleAdapter):
         """Frames from the vehicle's node that were not a state, by reason."""
         self.gave_up: list[str] = []
         """Commands given up after ``max_attempts`` sends."""
+
+    def set_avoidance(self, avoid: Avoidance | None) -> None:
+        """Route every redirect's legs through ``avoid`` (``d2caf.waterspace``)."""
+        self.plan = self._planner.plan = replace(self.plan, avoid=avoid)
 
     # -- the hooks ---------------------------------------------------------------------------------
     def capabilities(self, now_s: float) -> frozenset[str]:

@@ -1,0 +1,210 @@
+"""The waterspace measures of a simulated run, from the world's ground truth.
+
+:class:`WaterspaceWatch` samples, at every step of the instances, where each vehicle really is
+(its true track, not what it reports) and what each instance's vehicles hold
+(:meth:`d2caf.waterspace.Waterspace.held`), and measures:
+
+- per vehicle pair, the minimum horizontal and the minimum vertical separation over the
+  mission, and the vertical separation at their closest horizontal approach;
+- intrusions: a vehicle entering another vehicle's live reservation (its box and depth band),
+  counted once per entry, with the seconds spent inside; a vehicle that was inside already when
+  the reservation was made is counted apart (``present_at_reservation``): it did not go in;
+- no-go violations: entries into an operator's no-go zone, and seconds inside;
+- the episodes in which two vehicles held overlapping reservations (after a partition heals,
+  the yield rule ends them);
+- the instances' reservation counts: made, renewed, released, expired, conflicts resolved,
+  starts refused by the screen.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from d2caf.app import Application
+from d2caf.waterspace import Reservation, WaterspaceSettings
+from d2caf.waterspace_geometry import Box, DepthBand
+from d2caf_sitl.scenario import Scenario
+from d2caf_sitl.squad_build import SimNode
+
+__all__ = ["Body", "WaterspaceWatch", "bodies", "watch_for"]
+
+
+@dataclass(frozen=True)
+class Body:
+    """A vehicle's true place at one sample."""
+
+    name: str
+    node_id: int
+    east_m: float
+    north_m: float
+    depth_m: float
+
+
+@dataclass
+class _Pair:
+    min_horizontal_m: float = math.inf
+    min_vertical_m: float = math.inf
+    vertical_at_closest_m: float = math.nan
+
+
+@dataclass
+class _Inside:
+    """Time spent inside something, and how often it was entered."""
+
+    entries: int = 0
+    seconds: float = 0.0
+
+
+@dataclass
+class WaterspaceWatch:
+    """Samples a run and keeps its waterspace measures (see the module documentation)."""
+
+    settings: WaterspaceSettings
+    enabled: bool
+    pairs: dict[tuple[str, str], _Pair] = field(default_factory=dict)
+    intrusions: _Inside = field(default_factory=_Inside)
+    present_at_reservation: int = 0
+    no_go: _Inside = field(default_factory=_Inside)
+    overlaps: list[dict[str, Any]] = field(default_factory=list)
+    _inside: dict[tuple[str, str], bool] = field(default_factory=dict)
+    _where: dict[tuple[str, object], str] = field(default_factory=dict)
+    _open_overlaps: dict[tuple[int, int], dict[str, Any]] = field(default_factory=dict)
+    _last_s: float | None = None
+    _counts: dict[str, dict[str, int]] = field(default_factory=dict)
+
+    def sample(self, now_s: float, bodies: Iterable[Body], apps: Mapping[str, Application]) -> None:
+        dt_s = 0.0 if self._last_s is None else now_s - self._last_s
+        self._last_s = now_s
+        listed = sorted(bodies, key=lambda b: b.name)
+        held = [r for app in apps.values() if app.waterspace for r in app.waterspace.held()]
+        for name, app in apps.items():
+            if app.waterspace is not None:
+                self._counts[name] = vars(app.waterspace.counts).copy()
+        self._separation(listed)
+        self._intrusions(listed, held, dt_s)
+        self._no_go(listed, dt_s)
+        self._overlapping(held, now_s)
+
+    def _separation(self, bodies: list[Body]) -> None:
+        for a, b in itertools.combinations(bodies, 2):
+            pair = self.pairs.setdefault((a.name, b.name), _Pair())
+            horizontal = math.hypot(a.east_m - b.east_m, a.north_m - b.north_m)
+            vertical = abs(a.depth_m - b.depth_m)
+            if horizontal < pair.min_horizontal_m:
+                pair.min_horizontal_m = horizontal
+                pair.vertical_at_closest_m = vertical
+            pair.min_vertical_m = min(pair.min_vertical_m, vertical)
+
+    def _intrusions(self, bodies: list[Body], held: list[Reservation], dt_s: float) -> None:
+        for body in bodies:
+            for reservation in held:
+                if reservation.vehicle == body.node_id:
+                    continue
+                key = (body.name, reservation.key)
+                inside = _within(body, reservation.box, reservation.band)
+                before = self._where.get(key)
+                if before is None:  # the reservation is new: was the body there already?
+                    now = "present" if inside else "out"
+                    self.present_at_reservation += inside
+                elif before == "out" and inside:
+                    now = "in"
+                    self.intrusions.entries += 1
+                elif before == "in" and inside:
+                    now = "in"
+                    self.intrusions.seconds += dt_s
+                else:
+                    now = before if inside else "out"
+                self._where[key] = now
+
+    def _no_go(self, bodies: list[Body], dt_s: float) -> None:
+        for body in bodies:
+            for zone in self.settings.no_go:
+                key = (body.name, zone.name)
+                inside = _within(body, zone.box, zone.band)
+                if inside and not self._inside.get(key, False):
+                    self.no_go.entries += 1
+                if inside:
+                    self.no_go.seconds += dt_s
+                self._inside[key] = inside
+
+    def _overlapping(self, held: list[Reservation], now_s: float) -> None:
+        now_pairs: set[tuple[int, int]] = set()
+        for a, b in itertools.combinations(sorted(held), 2):
+            if a.vehicle != b.vehicle and a.box.overlaps(b.box) and a.band.overlaps(b.band):
+                now_pairs.add((min(a.vehicle, b.vehicle), max(a.vehicle, b.vehicle)))
+        for pair in now_pairs - set(self._open_overlaps):
+            episode = {"vehicles": list(pair), "from_s": round(now_s, 1), "to_s": None}
+            self._open_overlaps[pair] = episode
+            self.overlaps.append(episode)
+        for pair in set(self._open_overlaps) - now_pairs:
+            self._open_overlaps.pop(pair)["to_s"] = round(now_s, 1)
+
+    def summary(self) -> dict[str, Any]:
+        """The ``waterspace`` section of the report."""
+        totals: dict[str, int] = {}
+        for counts in self._counts.values():
+            for key, value in counts.items():
+                totals[key] = totals.get(key, 0) + value
+        return {
+            "enabled": self.enabled,
+            "reservations": {
+                "made": totals.get("made", 0),
+                "renewed": totals.get("renewed", 0),
+                "released": totals.get("released", 0),
+                "expired": totals.get("expired", 0),
+                "conflicts_resolved": totals.get("resolved", 0),
+                "starts_refused": totals.get("blocked", 0),
+            },
+            "intrusions": {
+                "count": self.intrusions.entries,
+                "seconds": round(self.intrusions.seconds, 1),
+                "present_at_reservation": self.present_at_reservation,
+            },
+            "no_go_violations": {
+                "count": self.no_go.entries,
+                "seconds": round(self.no_go.seconds, 1),
+            },
+            "overlapping_reservations": [dict(e) for e in self.overlaps],
+            "separation": [
+                {
+                    "pair": f"{a}/{b}",
+                    "min_horizontal_m": _finite(pair.min_horizontal_m),
+                    "min_vertical_m": _finite(pair.min_vertical_m),
+                    "vertical_at_closest_m": _finite(pair.vertical_at_closest_m),
+                }
+                for (a, b), pair in sorted(self.pairs.items())
+            ],
+        }
+
+
+def _within(body: Body, box: Box, band: DepthBand) -> bool:
+    return box.contains((body.east_m, body.north_m)) and band.contains(body.depth_m)
+
+
+def _finite(value: float) -> float | None:
+    return round(value, 1) if math.isfinite(value) else None
+
+
+def watch_for(scenario: Scenario) -> WaterspaceWatch | None:
+    """The watch of a scenario with a ``waterspace`` section (None without one)."""
+    if scenario.waterspace is None:
+        return None
+    settings = scenario.waterspace.settings
+    return WaterspaceWatch(settings, enabled=settings.enabled)
+
+
+def bodies(nodes: Iterable[SimNode]) -> list[Body]:
+    """The true places of the scenario's vehicles (gateways left out: they hold no water)."""
+    out = []
+    for node in nodes:
+        if node.vehicle is None or node.config.role == "gateway":
+            continue
+        state = node.vehicle.state
+        out.append(
+            Body(node.config.name, node.config.node_id, state.east_m, state.north_m, state.depth_m)
+        )
+    return out
