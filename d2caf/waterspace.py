@@ -139,7 +139,8 @@ class Reservation:
 
     def join(self, other: Reservation) -> Reservation:
         """The merge of two states of one reservation: commutative, associative, idempotent
-        (released wins, the latest expiry and end win, the rest from the greater state)."""
+        (released wins, the latest expiry and end win; box, band and priority, which one
+        vehicle's task does not change, from the greater state by one total order)."""
         if other.key != self.key:
             raise UsageError(f"cannot join reservations {self.key} and {other.key}")
         greater = max(self, other, key=_order)
@@ -180,7 +181,8 @@ class Reservation:
 
 
 def _order(r: Reservation) -> tuple[Any, ...]:
-    return (r.expires_s, r.ends_s, r.box, r.band, r.priority, r.released)
+    # the fields not joined one by one, under one total order: a join of its own
+    return (r.box, r.band, r.priority)
 
 
 def winner(a: Reservation, b: Reservation) -> Reservation:

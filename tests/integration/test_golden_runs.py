@@ -30,6 +30,7 @@ ADDED_TO_THE_REPORT: dict[tuple[str, ...], Any] = {
     ("processes",): None,  # only a squad of processes has processes
     ("faults", "applied"): [],  # no fault in the default scenario
     ("faults", "not_reached"): [],
+    ("waterspace",): None,  # the default scenario has no waterspace section
 }
 
 
