@@ -1,0 +1,98 @@
+"""Waterspace management in the simulated squad: the default scenario with waterspace on (the
+survey vehicle in a depth band of its own, a no-go zone across its transit), clean and under
+25 % frame loss with a 10-minute partition of the survey vehicle."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from d2caf.errors import ConfigError
+from d2caf.mcm_tasks import MCM_TASKS
+from d2caf.plans import PlanParams, plan_task
+from d2caf.tasks import TaskArea, TaskManager
+from d2caf.waterspace_geometry import Box, segment_crosses
+from d2caf.yamlfile import parse_yaml
+from d2caf_sitl.scenario import default_scenario_path, load_scenario
+from d2caf_sitl.squad import SquadSimulation
+
+CABLE = {
+    "name": "cable",
+    "east_min_m": -20,
+    "north_min_m": -100,
+    "east_max_m": 20,
+    "north_max_m": -15,
+}
+STATUS_PERIOD_S = 60.0
+PARTITION = {"kind": "partition", "group": ["survey-1"], "at_s": 1800, "for_s": 600}
+
+
+def scenario_document(**extra: Any) -> dict[str, Any]:
+    document = parse_yaml(default_scenario_path().read_text(), "default.yaml", ConfigError)
+    assert isinstance(document, dict)
+    document["waterspace"] = {
+        "enabled": True,
+        "depth_by_role": {"survey": 20, "reacquire": 10},
+        "no_go": [CABLE],
+    }
+    document.update(extra)
+    return document
+
+
+def run(document: dict[str, Any], seed: int = 1) -> dict[str, Any]:
+    squad = SquadSimulation(load_scenario(document), seed=seed)
+    report = squad.report(squad.run())
+    assert report["waterspace"] is not None
+    return report
+
+
+def test_the_no_go_zone_lies_across_the_survey_vehicles_transit() -> None:
+    """What the next test relies on: flown straight, survey-1 would cross the zone."""
+    scenario = load_scenario(scenario_document())
+    area, survey = scenario.area, scenario.vehicle("survey-1")
+    task = (
+        TaskManager(MCM_TASKS, 5)
+        .create(
+            "survey",
+            (area.east_min_m + area.east_max_m) / 2,
+            (area.north_min_m + area.north_max_m) / 2,
+            now_s=0.0,
+            area=TaskArea(area.width_m, area.height_m),
+            parameter=150,
+        )
+        .task
+    )
+    first = plan_task(task, PlanParams(survey_lane_spacing_m=150))[0]
+    start = (survey.start.east_m, survey.start.north_m)
+    zone = Box(-20, -100, 20, -15)
+    assert segment_crosses(start, (first.east_m, first.north_m), zone)
+
+
+def test_the_default_mission_with_waterspace_on_has_no_intrusion_and_no_no_go_violation() -> None:
+    report = run(scenario_document())
+    waterspace = report["waterspace"]
+    assert report["mission_complete_s"] is not None
+    assert waterspace["enabled"] is True
+    assert waterspace["intrusions"]["count"] == 0
+    assert waterspace["intrusions"]["seconds"] == 0.0
+    assert waterspace["no_go_violations"] == {"count": 0, "seconds": 0.0}
+    assert waterspace["reservations"]["made"] >= report["tasks"]["completed"] - 1
+    assert waterspace["reservations"]["renewed"] > 0
+    pairs = {p["pair"] for p in waterspace["separation"]}
+    assert len(pairs) == 6  # every pair of the four vehicles (the gateway holds no water)
+    assert all(p["min_horizontal_m"] is not None for p in waterspace["separation"])
+    assert report["acoustic"]["bytes_per_vehicle_per_min"] <= 30.0
+
+
+def test_after_a_healed_partition_no_two_vehicles_hold_overlapping_water_for_long() -> None:
+    faults = [{"kind": "drop", "loss": 0.25, "at_s": 0, "for_s": 21600}, PARTITION]
+    report = run(scenario_document(faults=faults))
+    waterspace = report["waterspace"]
+    assert waterspace["intrusions"]["count"] == 0
+    assert waterspace["no_go_violations"]["count"] == 0
+    healed_s = PARTITION["at_s"] + PARTITION["for_s"]
+    end_s = report["sim_time_s"]
+    for episode in waterspace["overlapping_reservations"]:
+        until_s = end_s if episode["to_s"] is None else episode["to_s"]
+        after_heal_s = until_s - max(episode["from_s"], healed_s)
+        # one status period, and the instances' step and allocation period to act on it
+        assert after_heal_s <= STATUS_PERIOD_S + 12.0, episode
