@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from d2caf.cli_plot import FaultMark, MissionPicture, PlotTask, TaskSpan, draw_mission
+from d2caf.errors import ConfigError
 from d2caf.tasks import Task, TaskId
 
 if TYPE_CHECKING:
@@ -30,8 +31,16 @@ _OUTCOMES = {"done": "done", "failed": "failed"}
 
 
 def plot_run(squad: SquadSimulation, path: str | Path | None = None) -> Figure:
-    """Draw ``squad`` after its run into ``path`` (PNG, or what the suffix says); the figure."""
-    return draw_mission(run_picture(squad), path)
+    """Draw ``squad`` after its run into ``path`` (PNG, or what the suffix says); the figure.
+    With waterspace measured, the no-go zones and the reserved boxes are on the map."""
+    picture = run_picture(squad)
+    if squad.waterspace_watch is None:
+        return draw_mission(picture, path)
+    from d2caf_sitl.waterspace_plot import draw_waterspace
+
+    figure = draw_mission(picture)
+    draw_waterspace(figure, squad, picture.vehicles or sorted(picture.tracks))
+    return draw_mission_saved(figure, path)
 
 
 def run_picture(squad: SquadSimulation) -> MissionPicture:
@@ -202,3 +211,13 @@ def sea_chart(
     axes.set_xlim(e0, e1)
     axes.set_ylim(n0, n1)
     figure.savefig(path, dpi=100)
+
+
+def draw_mission_saved(figure: Figure, path: str | Path | None) -> Figure:
+    """Save ``figure`` into ``path`` as :func:`~d2caf.cli_plot.draw_mission` does."""
+    if path is not None:
+        try:
+            figure.savefig(path, dpi=110)
+        except OSError as exc:
+            raise ConfigError(f"--plot {path}: {exc.strerror or exc}") from None
+    return figure

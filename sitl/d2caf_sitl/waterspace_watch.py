@@ -75,12 +75,19 @@ class WaterspaceWatch:
     _open_overlaps: dict[tuple[int, int], dict[str, Any]] = field(default_factory=dict)
     _last_s: float | None = None
     _counts: dict[str, dict[str, int]] = field(default_factory=dict)
+    _boxes: dict[tuple[int, Any], tuple[int, Box]] = field(default_factory=dict)
+
+    def reserved_boxes(self) -> list[tuple[int, Box]]:
+        """Every box a vehicle held during the run: (vehicle id, box), in the order made."""
+        return list(self._boxes.values())
 
     def sample(self, now_s: float, bodies: Iterable[Body], apps: Mapping[str, Application]) -> None:
         dt_s = 0.0 if self._last_s is None else now_s - self._last_s
         self._last_s = now_s
         listed = sorted(bodies, key=lambda b: b.name)
         held = [r for app in apps.values() if app.waterspace for r in app.waterspace.held()]
+        for reservation in held:
+            self._boxes.setdefault(reservation.key, (reservation.vehicle, reservation.box))
         for name, app in apps.items():
             if app.waterspace is not None:
                 self._counts[name] = vars(app.waterspace.counts).copy()

@@ -12,6 +12,7 @@ from d2caf.plans import PlanParams, plan_task
 from d2caf.tasks import TaskArea, TaskManager
 from d2caf.waterspace_geometry import Box, segment_crosses
 from d2caf.yamlfile import parse_yaml
+from d2caf_sitl.plot import plot_run
 from d2caf_sitl.scenario import default_scenario_path, load_scenario
 from d2caf_sitl.squad import SquadSimulation
 
@@ -23,7 +24,13 @@ CABLE = {
     "north_max_m": -15,
 }
 STATUS_PERIOD_S = 60.0
-PARTITION = {"kind": "partition", "group": ["survey-1"], "at_s": 1800, "for_s": 600}
+PARTITION_AT_S, PARTITION_FOR_S = 1800.0, 600.0
+PARTITION = {
+    "kind": "partition",
+    "group": ["survey-1"],
+    "at_s": PARTITION_AT_S,
+    "for_s": PARTITION_FOR_S,
+}
 
 
 def scenario_document(**extra: Any) -> dict[str, Any]:
@@ -38,11 +45,11 @@ def scenario_document(**extra: Any) -> dict[str, Any]:
     return document
 
 
-def run(document: dict[str, Any], seed: int = 1) -> dict[str, Any]:
+def run(document: dict[str, Any], seed: int = 1) -> tuple[SquadSimulation, dict[str, Any]]:
     squad = SquadSimulation(load_scenario(document), seed=seed)
     report = squad.report(squad.run())
     assert report["waterspace"] is not None
-    return report
+    return squad, report
 
 
 def test_the_no_go_zone_lies_across_the_survey_vehicles_transit() -> None:
@@ -68,7 +75,7 @@ def test_the_no_go_zone_lies_across_the_survey_vehicles_transit() -> None:
 
 
 def test_the_default_mission_with_waterspace_on_has_no_intrusion_and_no_no_go_violation() -> None:
-    report = run(scenario_document())
+    squad, report = run(scenario_document())
     waterspace = report["waterspace"]
     assert report["mission_complete_s"] is not None
     assert waterspace["enabled"] is True
@@ -81,15 +88,24 @@ def test_the_default_mission_with_waterspace_on_has_no_intrusion_and_no_no_go_vi
     assert len(pairs) == 6  # every pair of the four vehicles (the gateway holds no water)
     assert all(p["min_horizontal_m"] is not None for p in waterspace["separation"])
     assert report["acoustic"]["bytes_per_vehicle_per_min"] <= 30.0
+    # the map shows the no-go zone and every box reserved
+    chart = plot_run(squad).axes[0]
+    hatched = [p for p in chart.patches if p.get_hatch() == "///"]
+    outlined = [p for p in chart.patches if str(p.get_label()).startswith("reserved by")]
+    assert len(hatched) == 1
+    assert (
+        outlined
+        and len(squad.waterspace_watch.reserved_boxes()) == waterspace["reservations"]["made"]
+    )
 
 
 def test_after_a_healed_partition_no_two_vehicles_hold_overlapping_water_for_long() -> None:
     faults = [{"kind": "drop", "loss": 0.25, "at_s": 0, "for_s": 21600}, PARTITION]
-    report = run(scenario_document(faults=faults))
+    _, report = run(scenario_document(faults=faults))
     waterspace = report["waterspace"]
     assert waterspace["intrusions"]["count"] == 0
     assert waterspace["no_go_violations"]["count"] == 0
-    healed_s = PARTITION["at_s"] + PARTITION["for_s"]
+    healed_s = PARTITION_AT_S + PARTITION_FOR_S
     end_s = report["sim_time_s"]
     for episode in waterspace["overlapping_reservations"]:
         until_s = end_s if episode["to_s"] is None else episode["to_s"]
