@@ -39,7 +39,8 @@ from d2caf.plugins import PluginRegistry
 from d2caf.plugins import registry as default_plugins
 from d2caf.tasks import Task, TaskArea, TaskId, TaskManager, TaskTransition
 from d2caf.transport import Transport
-from d2caf.waterspace import RESERVATION_KEY, RESERVATION_QUEUE_POLICY, attach
+from d2caf.waterspace import RESERVATION_KEY, RESERVATION_QUEUE_POLICY
+from d2caf.waterspace_routes import attach
 from d2caf.world import Event, MemoryStore, Store, WorldModel
 
 __all__ = ["AppReport", "Application"]

@@ -23,7 +23,7 @@ What the squad does with the table:
   (:meth:`Waterspace.must_yield`) and its allocator chooses again. A peer heard again after a
   silence is told the reservations held here at once, so this takes one allocation period
   after the first frame gets through.
-- **Routes.** :meth:`Waterspace.router` gives a vehicle's adapter an
+- **Routes.** :class:`d2caf.waterspace_routes.WaterspaceRouter` gives a vehicle's adapter an
   :class:`~d2caf.plans.Avoidance` that routes every leg of its plans around the boxes of the
   others' live reservations in its depth band and around the operator's no-go zones, and
   refuses a plan that goes into a no-go zone or beyond the depth limits.
@@ -43,9 +43,9 @@ from d2caf.adapter import Prediction, TaskProgress, VehicleStatus
 from d2caf.allocation.base import Decision, DecisionKind
 from d2caf.errors import D2cafError, DecodeError, UsageError
 from d2caf.link.queue import QueuePolicy
-from d2caf.plans import PerformanceModel, PlanParams, Waypoint, plan_task, predict_plan
+from d2caf.plans import PerformanceModel, PlanParams, plan_task, predict_plan
 from d2caf.tasks import Task, TaskId, TaskManager, TaskState
-from d2caf.waterspace_geometry import Box, DepthBand, route
+from d2caf.waterspace_geometry import Box, DepthBand
 
 __all__ = [
     "RESERVATION_KEY",
@@ -56,9 +56,10 @@ __all__ = [
     "ReservationTable",
     "Waterspace",
     "WaterspaceCounts",
-    "WaterspaceRouter",
     "WaterspaceSettings",
     "footprint_of",
+    "plan_params_of",
+    "reservation_from_message",
     "winner",
 ]
 
@@ -510,14 +511,6 @@ class Waterspace:
             return []
         return [(r.box, r.band) for r in self.live(now_s, exclude=(vehicle_id,))]
 
-    def router(self, vehicle_id: int, adapter: Any, clock: _Clock) -> WaterspaceRouter:
-        """The :class:`~d2caf.plans.Avoidance` for one vehicle's plans."""
-        return WaterspaceRouter(self, vehicle_id, adapter, clock)
-
-
-class _Clock(Protocol):
-    now_s: float
-
 
 def plan_params_of(adapter: Any) -> PlanParams:
     """The plan parameters an adapter flies with (``plan_params`` or ``plan``), or defaults."""
@@ -555,87 +548,3 @@ def _remaining_s(agent: _AgentLike, task: Task, now_s: float) -> float:
         return 0.0
     del now_s
     return predict_plan(start, plan, model).duration_s
-
-
-@dataclass
-class WaterspaceRouter:
-    """Routes a vehicle's plans around the others' reserved boxes and the no-go zones, and
-    refuses a plan that goes into a no-go zone or beyond the depth limits
-    (:class:`~d2caf.plans.Avoidance`)."""
-
-    waterspace: Waterspace
-    vehicle_id: int
-    adapter: Any
-    clock: _Clock
-
-    def detour(self, plan: list[Waypoint]) -> list[Waypoint]:
-        settings = self.waterspace.settings
-        blocked = self.waterspace.obstacles(self.vehicle_id, self.clock.now_s)
-        blocked += [(zone.box, zone.band) for zone in settings.no_go]
-        status = self.adapter.status
-        here = None if status is None else (float(status.east_m), float(status.north_m))
-        out: list[Waypoint] = []
-        for point in plan:
-            _check_point(point, settings)
-            goal = (point.east_m, point.north_m)
-            if here is not None:
-                boxes = [box for box, band in blocked if band.contains(point.depth_m)]
-                path = route(here, goal, boxes)
-                if path is None:
-                    raise UsageError(
-                        f"no route to ({goal[0]:.0f}, {goal[1]:.0f}) around the reserved and no-go water"
-                    )
-                out.extend(Waypoint(e, n, point.depth_m) for e, n in path[:-1])
-            out.append(point)
-            here = goal
-        return out
-
-
-def _check_point(point: Waypoint, settings: WaterspaceSettings) -> None:
-    if not settings.min_depth_m <= point.depth_m <= settings.max_depth_m:
-        raise UsageError(
-            f"waypoint depth {point.depth_m} m is outside the depth limits "
-            f"{settings.min_depth_m}..{settings.max_depth_m} m"
-        )
-    for zone in settings.no_go:
-        if zone.box.contains((point.east_m, point.north_m)) and zone.band.contains(point.depth_m):
-            raise UsageError(
-                f"waypoint ({point.east_m:.0f}, {point.north_m:.0f}) is in no-go zone {zone.name!r}"
-            )
-
-
-class _AppLike(Protocol):
-    @property
-    def agents(self) -> Sequence[Any]: ...
-    @property
-    def allocations(self) -> Mapping[str, Any]: ...
-
-
-def attach(
-    app: _AppLike, settings: WaterspaceSettings | None, status_period_s: float
-) -> Waterspace | None:
-    """The waterspace manager of an instance whose configuration has a ``waterspace`` section
-    (None without one): each agent's adapter plans through its router, each allocation screens
-    its starts through it."""
-    if settings is None:
-        return None
-    waterspace = Waterspace(settings, status_period_s)
-    for agent in app.agents:
-        use_avoidance(agent.adapter, waterspace.router(agent.vehicle_id, agent.adapter, waterspace))
-    for allocation in app.allocations.values():
-        allocation.waterspace = waterspace
-    return waterspace
-
-
-def use_avoidance(adapter: Any, avoid: WaterspaceRouter) -> None:
-    """Make ``adapter`` plan through ``avoid``: its ``set_avoidance`` if it has one, else its
-    :class:`~d2caf.plans.PlanParams` attribute (``plan_params`` or ``plan``) replaced."""
-    hook = getattr(adapter, "set_avoidance", None)
-    if callable(hook):
-        hook(avoid)
-        return
-    for name in ("plan_params", "plan"):
-        params = getattr(adapter, name, None)
-        if isinstance(params, PlanParams):
-            setattr(adapter, name, replace(params, avoid=avoid))
-            return

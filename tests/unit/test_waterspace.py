@@ -28,11 +28,11 @@ from d2caf.waterspace import (
     WaterspaceSettings,
     footprint_of,
     reservation_from_message,
-    use_avoidance,
     winner,
 )
 from d2caf.waterspace_config import check_waterspace, waterspace_document
 from d2caf.waterspace_geometry import Box, DepthBand, route, segment_crosses
+from d2caf.waterspace_routes import WaterspaceRouter, use_avoidance
 from d2caf_codecs.sets import d2caf_message_set
 
 CODECS = d2caf_message_set()
@@ -370,7 +370,7 @@ def test_disabled_reserves_nothing_and_screens_nothing() -> None:
 def routed_plan(squad: Squad, vehicle: int, task: Task) -> list[Waypoint]:
     agent = squad.agents[vehicle]
     space = squad.spaces[vehicle]
-    use_avoidance(agent.adapter, space.router(vehicle, agent.adapter, space))
+    use_avoidance(agent.adapter, WaterspaceRouter(space, vehicle, agent.adapter, space))
     return plan_task(task, agent.adapter.plan_params)
 
 
