@@ -236,6 +236,8 @@ class _Planner:
         layout = self.layout
         owner = layout.scenario.vehicle(name)
         document = instance_document(owner, agents, layout.options, frame_bytes=self.frame_bytes)
+        if layout.scenario.waterspace is not None:
+            document["waterspace"] = layout.scenario.waterspace.instance_section()
         for entry, vehicle in zip(document["agents"], agents, strict=True):
             entry["adapter"] = self._adapter(vehicle, owner)
             layout.vehicles.setdefault(vehicle.name, {}).update(
@@ -323,6 +325,8 @@ class _Planner:
             "propulsion_w": spec.propulsion_w,
         }
         plan = {"survey_lane_spacing_m": self.lane_spacing_m, "reacquire_dwell_s": self.dwell_s}
+        if self.layout.scenario.waterspace is not None:  # roles in depth bands of their own
+            plan["depth_m"] = self.layout.scenario.waterspace.depth_for(vehicle.role, 10.0)
         caps = list(vehicle.capabilities)
         # wall-clock-paced links: their timeouts in mission seconds grow with the scale
         scale = max(1.0, self.layout.time_scale)

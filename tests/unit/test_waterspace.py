@@ -7,9 +7,11 @@ import dataclasses
 import itertools
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import pytest
+import yaml
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -449,3 +451,46 @@ def test_every_problem_of_the_section_is_named_by_its_key_path() -> None:
 
 def test_settings_are_plain_values() -> None:
     assert dataclasses.replace(SETTINGS, margin_m=1.0).margin_m == 1.0
+
+
+def test_the_squad_of_processes_gives_every_instance_the_section_and_each_role_its_depth(
+    tmp_path: Path,
+) -> None:
+    from d2caf.config import load_config
+    from d2caf_sitl.layout import plan_squad
+    from d2caf_sitl.scenario import load_scenario
+
+    path = Path(__file__).parents[2] / "sitl" / "d2caf_sitl" / "scenarios" / "soak.yaml"
+    document = yaml.safe_load(path.read_text(encoding="utf-8"))
+    zone = {"name": "cable", "east_min_m": 0, "north_min_m": 0, "east_max_m": 9, "north_max_m": 9}
+    document["waterspace"] = {"depth_by_role": {"survey": 24}, "no_go": [zone]}
+    scenario = load_scenario(document)
+    ports = itertools.count(21000)
+    layout = plan_squad(
+        scenario,
+        scenario_path=path,
+        channel_document=document["channel"],
+        workdir=tmp_path,
+        time_scale=20.0,
+        epoch=0.0,
+        ports=lambda: next(ports),
+        python="python3",
+    )
+    for name in ("survey-1", "reacq-can", "gateway-1"):
+        (tmp_path / f"{name}.yaml").write_text(layout.files[tmp_path / f"{name}.yaml"])
+        config = load_config(tmp_path / f"{name}.yaml")
+        assert config.waterspace is not None and config.waterspace.no_go[0].name == "cable"
+    survey = yaml.safe_load(layout.files[tmp_path / "survey-1.yaml"])["agents"][0]["adapter"]
+    reacq = yaml.safe_load(layout.files[tmp_path / "reacq-can.yaml"])["agents"][0]["adapter"]
+    assert survey["depth_m"] == 24.0 and reacq["plan"]["depth_m"] == 10.0
+
+
+def test_a_scenario_names_a_wrong_waterspace_key_by_its_path() -> None:
+    from d2caf_sitl.scenario import default_scenario_path, load_scenario
+
+    document = yaml.safe_load(default_scenario_path().read_text(encoding="utf-8"))
+    document["waterspace"] = {"depth_by_role": {"gateway": 3}, "margin_m": "wide"}
+    with pytest.raises(ConfigError) as caught:
+        load_scenario(document)
+    assert "waterspace.depth_by_role.gateway: unknown role" in str(caught.value)
+    assert "waterspace.margin_m:" in str(caught.value)
