@@ -13,7 +13,7 @@
 - the episodes in which two vehicles held overlapping reservations (after a partition heals,
   the yield rule ends them);
 - the instances' reservation counts: made, renewed, released, expired, conflicts resolved,
-  starts refused by the screen.
+  starts refused by the screen (a task counted at each decision it was refused at).
 """
 
 from __future__ import annotations
