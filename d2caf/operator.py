@@ -35,6 +35,7 @@ from d2caf.tasks import (
     TaskState,
 )
 from d2caf.validation import Choice, Integer, Kind, Node, Real, Text
+from d2caf.waterspace_config import add_no_go, zone_document
 from d2caf.world import Event
 
 __all__ = [
@@ -314,6 +315,12 @@ class OperatorService:
             raise RefusedError(f"task_id: {exc}") from exc
         self._report_recorded(mark)
         return task.as_dict()
+
+    def add_no_go(self, zone: Mapping[str, Any]) -> dict[str, Any]:
+        """A no-go zone for this instance's plans from now on (``d2caf.waterspace_config``)."""
+        if self.app.waterspace is None:
+            raise RefusedError("this instance has no waterspace section: no zone to keep")
+        return zone_document(add_no_go(self.app.waterspace, dict(zone)))
 
     def _mark(self) -> int | None:
         return None if self.on_recorded is None else self.app.world.last_seq()

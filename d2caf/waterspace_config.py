@@ -19,15 +19,23 @@ Shape (every key optional)::
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 from d2caf.errors import ConfigError, UsageError
 from d2caf.validation import Boolean, Real, Text
 from d2caf.validation.node import Node
-from d2caf.waterspace import NoGoZone, WaterspaceSettings
+from d2caf.waterspace import NoGoZone, Waterspace, WaterspaceSettings
 from d2caf.waterspace_geometry import Box, DepthBand
 
-__all__ = ["WATERSPACE_KEYS", "read_waterspace", "waterspace_document"]
+__all__ = [
+    "WATERSPACE_KEYS",
+    "add_no_go",
+    "check_waterspace",
+    "read_waterspace",
+    "waterspace_document",
+    "zone_document",
+]
 
 WATERSPACE_KEYS = frozenset(
     {
@@ -102,19 +110,35 @@ def waterspace_document(settings: WaterspaceSettings) -> dict[str, Any]:
         "lifetime_periods": settings.lifetime_periods,
         "window_guard_s": settings.window_guard_s,
         "depth_limits": {"min_depth_m": settings.min_depth_m, "max_depth_m": settings.max_depth_m},
-        "no_go": [
-            {
-                "name": zone.name,
-                "east_min_m": zone.box.east_min_m,
-                "north_min_m": zone.box.north_min_m,
-                "east_max_m": zone.box.east_max_m,
-                "north_max_m": zone.box.north_max_m,
-                "top_m": zone.band.top_m,
-                "bottom_m": zone.band.bottom_m,
-            }
-            for zone in settings.no_go
-        ],
+        "no_go": [zone_document(zone) for zone in settings.no_go],
     }
+
+
+def zone_document(zone: NoGoZone) -> dict[str, Any]:
+    """One ``no_go`` entry."""
+    return {
+        "name": zone.name,
+        "east_min_m": zone.box.east_min_m,
+        "north_min_m": zone.box.north_min_m,
+        "east_max_m": zone.box.east_max_m,
+        "north_max_m": zone.box.north_max_m,
+        "top_m": zone.band.top_m,
+        "bottom_m": zone.band.bottom_m,
+    }
+
+
+def add_no_go(waterspace: Waterspace, document: object) -> NoGoZone:
+    """An operator's new no-go zone (a ``no_go`` entry) for this instance's plans from now on;
+    ``UsageError`` naming what is wrong, or a name already used. Not sent to the squad, and
+    not kept over a restart: zones for good belong in the configuration."""
+    node = Node.root(document)
+    zone = _zone(node, len(waterspace.settings.no_go))
+    node.problems.raise_if_any(UsageError)
+    assert zone is not None  # no problem reported: a zone was made
+    if any(known.name == zone.name for known in waterspace.settings.no_go):
+        raise UsageError(f"name: a no-go zone {zone.name!r} is known already")
+    waterspace.settings = replace(waterspace.settings, no_go=(*waterspace.settings.no_go, zone))
+    return zone
 
 
 def check_waterspace(document: object, source: str) -> WaterspaceSettings:

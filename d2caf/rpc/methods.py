@@ -115,6 +115,21 @@ def operator_methods(service: OperatorService, now_s: Callable[[], float]) -> li
         seq, found = service.events_since(after_seq, limit=limit)
         return {"seq": seq, "events": found}
 
+    def no_go_add(
+        name: str,
+        east_min_m: float,
+        north_min_m: float,
+        east_max_m: float,
+        north_max_m: float,
+        top_m: float | None = None,
+        bottom_m: float | None = None,
+    ) -> dict[str, Any]:
+        """Keep this instance's plans out of a box (within a depth band) from now on."""
+        bounds = {"east_min_m": east_min_m, "north_min_m": north_min_m}
+        bounds.update(east_max_m=east_max_m, north_max_m=north_max_m)
+        band = {k: v for k, v in (("top_m", top_m), ("bottom_m", bottom_m)) if v is not None}
+        return service.add_no_go({"name": name, **bounds, **band})
+
     def link_stats() -> dict[str, Any]:
         """Per stream: frames and bytes sent, received, refused and lost."""
         return service.link_stats(now_s())
@@ -156,4 +171,15 @@ def operator_methods(service: OperatorService, now_s: Callable[[], float]) -> li
             },
         ),
         MethodSpec("link.stats", link_stats),
+        MethodSpec(
+            "waterspace.no_go.add",
+            no_go_add,
+            writes=True,
+            params={
+                "name": _STRING,
+                **{k: _NUMBER for k in ("east_min_m", "north_min_m", "east_max_m", "north_max_m")},
+                "top_m": Param(Real(), nullable=True),
+                "bottom_m": Param(Real(), nullable=True),
+            },
+        ),
     ]
