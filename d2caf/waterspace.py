@@ -5,7 +5,8 @@ A vehicle that starts a task *reserves* the waterspace the task needs: the bound
 task's plan (:func:`d2caf.plans.plan_task`, grown by a margin) times the depth band of its
 waypoints, until the task's expected end. The reservation goes out as a ``d2caf.Reservation``
 (message 8 of ``protocol_specs/d2caf_specs/d2caf.yaml``, 11 bytes), is renewed every few status
-periods while the task runs, and is released when it ends: the task's outcome, which the
+periods while the task runs (the first time one status period after it was made), and is
+released when it ends: the task's outcome, which the
 squad hears anyway, releases it everywhere, so a release costs no message. A peer keeps what it hears in a
 :class:`ReservationTable`; a reservation not renewed within its lifetime (its vehicle fell
 silent) expires there.
@@ -372,7 +373,10 @@ class Waterspace:
                 if reservation is None:
                     continue
                 self.counts.made += 1
-                self._held[agent.vehicle_id] = _Held(reservation, now_s + self.renew_s)
+                # said again one status period later: one lost frame must not leave the squad
+                # blind to it until the first renewal
+                first_renewal_s = now_s + min(self.status_period_s, self.renew_s)
+                self._held[agent.vehicle_id] = _Held(reservation, first_renewal_s)
                 out.append((RESERVATION_KEY, reservation.message(now_s)))
             elif now_s >= held.renew_s:
                 renewed = replace(

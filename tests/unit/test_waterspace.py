@@ -321,7 +321,8 @@ def test_a_silent_vehicles_reservation_expires_and_a_renewed_one_does_not() -> N
         now += PERIOD_S
         squad.step(now)
         assert not screened(squad, 3, near, now).feasible
-    assert squad.spaces[2].counts.renewed == int(now // renew_s)
+    # said again one period after it was made, then every renew_s
+    assert squad.spaces[2].counts.renewed == 1 + int((now - PERIOD_S) // renew_s)
     squad.cut = {2}  # vehicle 2 falls silent
     silent_from = now
     while now < silent_from + lifetime_s + 2 * renew_s:
