@@ -359,10 +359,12 @@ class Application:
                 self.waterspace.catch_up(now_s)
         events = self._collaborator_events(changes)
         self.coalition.on_heard(source, now_s)
+        if self.waterspace is not None:  # its reservations live on while it talks
+            self.waterspace.heard_from(source, now_s)
         if key == "d2caf.Sync":
             self.coalition.on_sync(message, now_s)
         elif key == RESERVATION_KEY and self.waterspace is not None:
-            self.waterspace.heard(message, now_s)
+            self.waterspace.heard(message, now_s, source=source)
         elif key == DIGEST_KEY and self.anti_entropy is not None:
             self.anti_entropy.heard_digest(message, source=source, now_s=now_s)
         elif self.tasks is not None and key in ("d2caf.Task", "d2caf.TaskUpdate"):

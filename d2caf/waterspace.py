@@ -97,10 +97,13 @@ class WaterspaceSettings:
     """Added around a plan's bounding box: the water a vehicle needs beside its track."""
     band_half_m: float = 3.0
     """Added above and below the plan's depths."""
-    renew_periods: float = 10.0
-    """A held reservation is said again every this many status periods."""
-    lifetime_periods: float = 25.0
-    """A reservation not renewed within this many status periods has expired."""
+    renew_periods: float = 30.0
+    """A held reservation is said again every this many status periods at most (it is also said
+    one period after it is made, and again before its window ends if the task runs on)."""
+    lifetime_periods: float = 12.0
+    """A reservation whose vehicle's instance has not been heard (any message) for this many
+    status periods, and that was not renewed meanwhile, has expired; so has one that many
+    periods past its window's end."""
     window_guard_s: float = 300.0
     """A later window resolves a conflict only if it starts this long after the other ends."""
     no_go: tuple[NoGoZone, ...] = ()
@@ -320,6 +323,8 @@ class Waterspace:
     now_s: float = -math.inf
     """The latest time this manager was told (its routers plan at it)."""
     _held: dict[int, _Held] = field(default_factory=dict)
+    _heard_s: dict[int, float] = field(default_factory=dict)
+    _source: dict[tuple[int, TaskId], int] = field(default_factory=dict)
     _expired: set[tuple[int, TaskId]] = field(default_factory=set)
     _ended: set[TaskId] = field(default_factory=set)
 
@@ -336,14 +341,33 @@ class Waterspace:
         return [h.reservation for h in self._held.values()]
 
     # -- messages in --------------------------------------------------------------------------------
-    def heard(self, message: Mapping[str, Any], now_s: float) -> Reservation | None:
-        """A ``d2caf.Reservation`` heard; our own vehicles' come back from relays and are left
-        alone (this instance knows them best)."""
+    def heard(
+        self, message: Mapping[str, Any], now_s: float, *, source: int | None = None
+    ) -> Reservation | None:
+        """A ``d2caf.Reservation`` heard from instance ``source``; our own vehicles' come back
+        from relays and are left alone (this instance knows them best)."""
         self.now_s = max(self.now_s, now_s)
         reservation = reservation_from_message(message, now_s=now_s, lifetime_s=self.lifetime_s)
         if reservation.vehicle in self._held:
             return None
+        if source is not None:
+            self._source[reservation.key] = source
+            self.heard_from(source, now_s)
         return self.table.merge(reservation)
+
+    def heard_from(self, source: int, now_s: float) -> None:
+        """Any message of instance ``source``: its reservations live on while it talks."""
+        self._heard_s[source] = max(self._heard_s.get(source, -math.inf), now_s)
+
+    def _alive(self, reservation: Reservation, now_s: float) -> bool:
+        if reservation.released or reservation.task_id in self._ended:
+            return False
+        if reservation.vehicle in self._held or now_s < reservation.expires_s:
+            return True
+        source = self._source.get(reservation.key)
+        heard_s = -math.inf if source is None else self._heard_s.get(source, -math.inf)
+        lifetime_s = self.lifetime_s
+        return now_s < heard_s + lifetime_s and now_s < reservation.ends_s + lifetime_s
 
     def catch_up(self, now_s: float) -> None:
         """A peer heard again after a silence: say what we hold at once, so that a double
@@ -375,7 +399,7 @@ class Waterspace:
                 self.counts.made += 1
                 # said again one status period later: one lost frame must not leave the squad
                 # blind to it until the first renewal
-                first_renewal_s = now_s + min(self.status_period_s, self.renew_s)
+                first_renewal_s = now_s + self.status_period_s
                 self._held[agent.vehicle_id] = _Held(reservation, first_renewal_s)
                 out.append((RESERVATION_KEY, reservation.message(now_s)))
             elif now_s >= held.renew_s:
@@ -385,7 +409,11 @@ class Waterspace:
                     expires_s=now_s + self.lifetime_s,
                 )
                 held.reservation = self.table.merge(renewed)
-                held.renew_s = now_s + self.renew_s
+                # again before the window ends (the task runs on), at the latest renew_s on
+                before_end_s = renewed.ends_s - self.status_period_s
+                held.renew_s = max(
+                    now_s + self.status_period_s, min(now_s + self.renew_s, before_end_s)
+                )
                 self.counts.renewed += 1
                 out.append((RESERVATION_KEY, held.reservation.message(now_s)))
         self._count_expired(now_s, tasks)
@@ -423,18 +451,20 @@ class Waterspace:
             if (task := tasks.get(entry.task_id)) is not None and task.state in _ENDED
         }
         for entry in self.table.entries():
-            if entry.task_id in self._ended:
+            if entry.task_id in self._ended or entry.released:
                 continue
-            if not entry.released and now_s >= entry.expires_s and entry.key not in self._expired:
+            if not self._alive(entry, now_s) and entry.key not in self._expired:
                 self._expired.add(entry.key)
                 self.counts.expired += 1
         self.table.forget(now_s)
 
     # -- what allocators and plans see ------------------------------------------------------------
     def live(self, now_s: float, *, exclude: Iterable[int] = ()) -> list[Reservation]:
-        """The live reservations of vehicles not in ``exclude``: neither released nor expired,
-        and for a task whose outcome this instance has not heard."""
-        return [r for r in self.table.live(now_s, exclude=exclude) if r.task_id not in self._ended]
+        """The live reservations of vehicles not in ``exclude``: not released, for a task whose
+        outcome this instance has not heard, and renewed within the lifetime or of an instance
+        heard within it (and not a lifetime past the window's end)."""
+        skip = set(exclude)
+        return [r for r in self.table.entries() if r.vehicle not in skip and self._alive(r, now_s)]
 
     def screen(
         self,

@@ -272,7 +272,11 @@ class Squad:
         for source, message in sent:
             for vehicle, space in self.spaces.items():
                 if vehicle != source and not {vehicle, source} & self.cut:
-                    space.heard(message, now_s)
+                    space.heard(message, now_s, source=source)
+        for source in self.spaces:  # their Status: each instance is heard every period
+            for vehicle, space in self.spaces.items():
+                if vehicle != source and not {vehicle, source} & self.cut:
+                    space.heard_from(source, now_s)
         return sent
 
 
@@ -321,8 +325,8 @@ def test_a_silent_vehicles_reservation_expires_and_a_renewed_one_does_not() -> N
         now += PERIOD_S
         squad.step(now)
         assert not screened(squad, 3, near, now).feasible
-    # said again one period after it was made, then every renew_s
-    assert squad.spaces[2].counts.renewed == 1 + int((now - PERIOD_S) // renew_s)
+    # said again one period after it was made, then before each window's end (600 s ahead)
+    assert squad.spaces[2].counts.renewed == 1 + int((now - PERIOD_S) // (600.0 - PERIOD_S))
     squad.cut = {2}  # vehicle 2 falls silent
     silent_from = now
     while now < silent_from + lifetime_s + 2 * renew_s:
