@@ -4,12 +4,13 @@ place at the same depth at the same time (the design: ``docs/waterspace.md``).
 A vehicle that starts a task *reserves* the waterspace the task needs: the bounding box of the
 task's plan (:func:`d2caf.plans.plan_task`, grown by a margin) times the depth band of its
 waypoints, until the task's expected end. The reservation goes out as a ``d2caf.Reservation``
-(message 8 of ``protocol_specs/d2caf_specs/d2caf.yaml``, 11 bytes), is renewed every few status
-periods while the task runs (the first time one status period after it was made), and is
-released when it ends: the task's outcome, which the
-squad hears anyway, releases it everywhere, so a release costs no message. A peer keeps what it hears in a
-:class:`ReservationTable`; a reservation not renewed within its lifetime (its vehicle fell
-silent) expires there.
+(message 8 of ``protocol_specs/d2caf_specs/d2caf.yaml``, 12 bytes), is said again one status
+period after it was made, before its window ends if the task runs on, and at least every
+:attr:`WaterspaceSettings.renew_periods` status periods, and is released when it ends: the
+task's outcome, which the squad hears anyway, releases it everywhere, so a release costs no
+message. A peer keeps what it hears in a :class:`ReservationTable`; a reservation neither
+renewed nor backed by anything heard of its vehicle's instance within its lifetime (the vehicle
+fell silent) expires there.
 
 What the squad does with the table:
 

@@ -7,8 +7,8 @@ Shape (every key optional)::
       enabled: true            # reserve, screen starts and route around the others' water
       margin_m: 15             # added around a plan's bounding box
       band_half_m: 3           # added above and below the plan's depths
-      renew_periods: 10        # renew a held reservation every 10 status periods
-      lifetime_periods: 25     # a reservation not renewed for 25 status periods has expired
+      renew_periods: 30        # renew a held reservation at least every 30 status periods
+      lifetime_periods: 12     # expired: 12 periods with no renewal and its instance unheard
       window_guard_s: 300
       depth_limits: {min_depth_m: 0, max_depth_m: 100}
       no_go:
