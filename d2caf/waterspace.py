@@ -410,8 +410,9 @@ class Waterspace:
                     expires_s=now_s + self.lifetime_s,
                 )
                 held.reservation = self.table.merge(renewed)
-                # again before the window ends (the task runs on), at the latest renew_s on
-                before_end_s = renewed.ends_s - self.status_period_s
+                # again before peers would give it up, a lifetime past the window's end (the
+                # task overran its estimate), and at the latest renew_s on
+                before_end_s = renewed.ends_s + self.lifetime_s - 2 * self.status_period_s
                 held.renew_s = max(
                     now_s + self.status_period_s, min(now_s + self.renew_s, before_end_s)
                 )

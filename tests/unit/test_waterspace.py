@@ -325,8 +325,10 @@ def test_a_silent_vehicles_reservation_expires_and_a_renewed_one_does_not() -> N
         now += PERIOD_S
         squad.step(now)
         assert not screened(squad, 3, near, now).feasible
-    # said again one period after it was made, then before each window's end (600 s ahead)
-    assert squad.spaces[2].counts.renewed == 1 + int((now - PERIOD_S) // (600.0 - PERIOD_S))
+    # said again one period after it was made, then before peers would give it up, a
+    # lifetime past the window's end (the task says 600 s remain, every time)
+    between_s = 600.0 + lifetime_s - 2 * PERIOD_S
+    assert squad.spaces[2].counts.renewed == 1 + int((now - PERIOD_S) // between_s)
     squad.cut = {2}  # vehicle 2 falls silent
     silent_from = now
     while now < silent_from + lifetime_s + 2 * renew_s:
