@@ -18,6 +18,7 @@ import functools
 import itertools
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 from d2caf.adapter import Prediction
 from d2caf.errors import UsageError
@@ -25,6 +26,7 @@ from d2caf.numbers import is_finite
 from d2caf.tasks import Task, TaskArea
 
 __all__ = [
+    "Avoidance",
     "PerformanceModel",
     "PlanParams",
     "Waypoint",
@@ -46,6 +48,13 @@ class Waypoint:
     hold_s: float = 0.0
 
 
+class Avoidance(Protocol):
+    """What keeps a vehicle's plans out of water it must not enter (``d2caf.waterspace``): it
+    may add waypoints to go around, and refuses (``UsageError``) a plan it cannot allow."""
+
+    def detour(self, plan: list[Waypoint]) -> list[Waypoint]: ...
+
+
 @dataclass(frozen=True)
 class PlanParams:
     """How a vehicle does MCM tasks (the integrator's numbers for their vehicle)."""
@@ -58,6 +67,8 @@ class PlanParams:
     reacquire_dwell_s: float = 120.0
     identify_hold_s: float = 300.0
     neutralize_hold_s: float = 600.0
+    avoid: Avoidance | None = None
+    """Routes every plan around reserved and no-go water (None: straight lines)."""
 
     def __post_init__(self) -> None:
         for name in (
@@ -124,8 +135,14 @@ def survey_legs(
 
 
 def plan_task(task: Task, params: PlanParams = PlanParams()) -> list[Waypoint]:
-    """The waypoints of an MCM task (see the module documentation); ``UsageError`` for a type
-    this module does not know."""
+    """The waypoints of an MCM task (see the module documentation), routed by ``params.avoid``
+    when given; ``UsageError`` for a type this module does not know, or a plan it refuses."""
+    if params.avoid is not None:
+        # routes depend on live reservations: never cached
+        plan = _make_plan(
+            task.task_type, task.east_m, task.north_m, task.area, task.parameter, params
+        )
+        return params.avoid.detour(plan)
     return list(_plan_of(task, params).points)
 
 
@@ -252,7 +269,10 @@ def predict_task(
     *,
     energy_left_wh: float | None = None,
 ) -> Prediction:
-    """:func:`plan_task` then :func:`predict_plan` (the plan worked out once per task)."""
+    """:func:`plan_task` then :func:`predict_plan` (the plan worked out once per task unless
+    it is routed by ``params.avoid``)."""
+    if params.avoid is not None:
+        return predict_plan(start, plan_task(task, params), model, energy_left_wh=energy_left_wh)
     plan = _plan_of(task, params)
     total = 0.0
     if plan.points:

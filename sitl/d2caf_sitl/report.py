@@ -11,6 +11,9 @@ Fields only one path can know, ``None`` in the other:
 
 - ``log_digest`` (simulator only): the digest of the kernel's event log, the same for a scenario
   and a seed every time; processes on a wall clock keep no such log.
+- ``waterspace`` (simulator only, with a scenario's ``waterspace`` section): separation of
+  every vehicle pair, intrusions into live reservations and no-go violations, from the true
+  tracks (:mod:`d2caf_sitl.waterspace_watch`); the processes know no true track.
 - ``faults.tasks_lost_with_instance`` (simulator only): tasks that died with their creator before
   any other instance heard of them. The simulator sees every instance's task table at the
   instant of a kill; a SIGKILLed process takes what it alone knew with it, and nobody can ask.
@@ -75,9 +78,11 @@ ONLY_IN_SIMULATOR: tuple[str, ...] = (
     "faults.tasks_lost_with_instance",
     "mines.neutralized",
     "task_tree",
+    "waterspace",
 )
 """Report fields (dotted paths) that ``d2caf squad`` cannot know: ``None`` there (its world
-process injects survey strips, not a clearance, and neutralizes nothing)."""
+process injects survey strips, not a clearance, and neutralizes nothing; its processes have no
+ground truth of positions for the waterspace measures)."""
 
 ONLY_IN_PROCESSES: tuple[str, ...] = ("processes",)
 """Report fields (dotted paths) that ``d2caf sim`` cannot know: ``None`` there."""
@@ -211,6 +216,9 @@ class RunFacts:
     task_tree: Sequence[Mapping[str, Any]] | None = None
     """Each composite task, its state, its children and its survey boxes' finish times
     (:func:`d2caf_sitl.clearance.tree_report`; simulator only)."""
+    waterspace: Mapping[str, Any] | None = None
+    """The waterspace measures (:mod:`d2caf_sitl.waterspace_watch`) of a scenario with a
+    ``waterspace`` section, simulator only."""
 
 
 def build_report(facts: RunFacts) -> dict[str, Any]:
@@ -267,6 +275,7 @@ def build_report(facts: RunFacts) -> dict[str, Any]:
         },
         "processes": None if facts.processes is None else _processes(facts.processes),
         "task_tree": None if facts.task_tree is None else [dict(t) for t in facts.task_tree],
+        "waterspace": None if facts.waterspace is None else dict(facts.waterspace),
     }
 
 

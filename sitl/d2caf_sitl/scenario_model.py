@@ -19,6 +19,7 @@ from d2caf_sitl.channel_config import ChannelConfig
 from d2caf_sitl.faults import Fault
 from d2caf_sitl.mcm_world import McmWorld, ReacquisitionSensor, SurveySonar, WorldArea, WorldObject
 from d2caf_sitl.scenario_faults import plan_faults, read_fault
+from d2caf_sitl.scenario_waterspace import ScenarioWaterspace
 from d2caf_sitl.vehicle import Vehicle, VehicleSpec, VehicleState
 
 __all__ = [
@@ -111,6 +112,8 @@ class Scenario:
     """What the operator gives the squad at the start: ``survey`` (one survey task per survey
     vehicle, a strip each) or ``clearance`` (one clearance task of the whole area, which the
     squad decomposes: :mod:`d2caf_sitl.clearance`)."""
+    waterspace: ScenarioWaterspace | None = None
+    """Waterspace management and its measures (the ``waterspace`` section); None: neither."""
 
     def vehicle(self, name: str) -> VehicleConfig:
         for v in self.vehicles:

@@ -44,6 +44,7 @@ from d2caf_sitl.scenario_model import (
     StartPose,
     VehicleConfig,
 )
+from d2caf_sitl.scenario_waterspace import read_scenario_waterspace
 from d2caf_sitl.vehicle import VehicleSpec
 
 __all__ = ["read_scenario"]
@@ -93,6 +94,7 @@ _TOP_KEYS = (
     "vehicles",
     "faults",
     "mission",
+    "waterspace",
 )
 _SPEC_KEYS = (
     "max_speed_mps",
@@ -144,6 +146,7 @@ def read_scenario(root: Node) -> Scenario | None:
     channel = read_channel(root["channel"], nodes)
     faults = read_faults(root["faults"], checked) if checked is not None else ()
     mission = root["mission"].read(Choice("survey", "clearance"), "survey")
+    waterspace = read_scenario_waterspace(root["waterspace"])
     if root.problems or area is None or channel is None or world is None:
         return None
     assert sonar is not None and reacquisition is not None
@@ -164,6 +167,7 @@ def read_scenario(root: Node) -> Scenario | None:
         reacquisition_sensor=reacquisition,
         faults=faults,
         mission=mission,
+        waterspace=waterspace,
     )
 
 

@@ -48,6 +48,7 @@ def simulation_report(squad: SquadSimulation, run: SquadRun) -> dict[str, Any]:
             faults=_faults(squad, run.sim_time_s),
             log_digest=run.log_digest,
             task_tree=tree_report(squad),
+            waterspace=None if squad.waterspace_watch is None else squad.waterspace_watch.summary(),
         )
     )
 

@@ -32,6 +32,7 @@ ADDED_TO_THE_REPORT: dict[tuple[str, ...], Any] = {
     ("faults", "not_reached"): [],
     ("mines", "neutralized"): 0,  # no vehicle of the default scenario can neutralize
     ("task_tree",): [],  # the default mission has no task tree (issue 19: survey strips)
+    ("waterspace",): None,  # the default scenario has no waterspace section
 }
 
 
