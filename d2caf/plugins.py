@@ -127,6 +127,7 @@ GROUPS: dict[str, PluginGroup] = {
                 "lalliance": "d2caf.allocation.lalliance:lalliance_allocator",
                 "solo": "d2caf.allocation.solo:solo_allocator",
                 "auction": "d2caf.allocation.auction:auction_allocator",
+                "cbba": "d2caf.allocation.cbba:cbba_allocator",
                 "oracle": "d2caf.allocation.oracle:oracle_allocator",
             },
             "task allocators: a callable (params) -> Allocator",

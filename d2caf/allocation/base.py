@@ -22,6 +22,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from d2caf.adapter import Prediction, TaskPhase, TaskProgress
 from d2caf.allocation.trace import MotivationTrace
@@ -39,6 +40,7 @@ __all__ = [
     "TRACE_RECORDS",
     "AllocationView",
     "Allocator",
+    "AllocatorMessage",
     "Decision",
     "DecisionKind",
     "Estimator",
@@ -261,6 +263,17 @@ class Decision:
     expected_duration_s: float | None = None
 
 
+@dataclass(frozen=True)
+class AllocatorMessage:
+    """A message an allocator sends: its name (one of its ``message_keys``), its decoded value,
+    and its size in bits when the allocator knows it (the testbed counts bytes with it; an
+    instance's codecs count the real ones)."""
+
+    key: str
+    message: dict[str, Any]
+    bits: int | None = None
+
+
 class Allocator(ABC):
     """Base of every allocator: :meth:`decide` is the one required method.
 
@@ -269,6 +282,10 @@ class Allocator(ABC):
     """
 
     key: str = "allocator"
+    message_keys: frozenset[str] = frozenset()
+    """The message names (``<set>.<Name>``) this allocator speaks on the link, beside the task
+    messages: those heard are handed to :meth:`hear`, and :meth:`outgoing` says what to send
+    (:mod:`d2caf.allocation.channel`). Most allocators speak none."""
 
     def __init__(self, *, trace_records: int = 64) -> None:
         self.trace = MotivationTrace(max_records=trace_records)
@@ -289,6 +306,17 @@ class Allocator(ABC):
         start, or first heard start, to done); ``predicted_s`` is what was predicted for it at
         the start, if known. Learning allocators use it; the default ignores it."""
         del vehicle_id, task_type, duration_s, predicted_s
+
+    def hear(self, source: int, key: str, message: Mapping[str, Any], now_s: float) -> None:
+        """A message of one of :attr:`message_keys` from instance ``source``, heard at ``now_s``
+        (decoded; it may repeat, come late or out of order). The default ignores it."""
+        del source, key, message, now_s
+
+    def outgoing(self, now_s: float) -> list[AllocatorMessage]:
+        """The messages to send now, asked after each :meth:`decide`; each key is one of
+        :attr:`message_keys`. The default sends none."""
+        del now_s
+        return []
 
     def _log(self, now_s: float, decision: Decision) -> Decision:
         self.trace.event(now_s, decision.task_id, str(decision.kind), decision.reason)

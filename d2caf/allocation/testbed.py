@@ -41,6 +41,7 @@ from d2caf.allocation.base import (
     teammate_predictions,
     teammates_from,
 )
+from d2caf.allocation.channel import collect, deliver
 from d2caf.allocation.oracle import OracleTask, OracleVehicle
 from d2caf.allocation.testbed_medium import MESSAGE_BITS, TestbedMedium
 from d2caf.collaborators import CollaboratorManager
@@ -315,6 +316,8 @@ class _Testbed:
         for source, receiver, key, message in self.medium.due(now):
             agent = self.agents[receiver]
             agent.collaborators.heard(source, key, message, now)
+            if deliver([agent.allocator], source, key, message, now):
+                continue
             if key != _STATUS_KEY:
                 change = agent.tasks.merge(key, message, source=source, now_s=now)
                 if change is not None:
@@ -367,6 +370,10 @@ class _Testbed:
                     self._send_all(agent, prepare(decision, agent.tasks, vehicle_id=me, now_s=now))
                     if agent.running == decision.task_id:
                         agent.running = None
+            for out in collect(agent.allocator, now):
+                self.medium.broadcast(
+                    now, agent.spec.vehicle_id, out.key, out.message, self.ids, out.bits
+                )
 
     def _start(self, agent: _Agent, decision: Decision, view: AllocationView) -> None:
         now, me = self.now, agent.spec.vehicle_id

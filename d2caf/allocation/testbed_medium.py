@@ -37,11 +37,12 @@ class TestbedMedium:
         # per (time, source): the message bits of each frame being filled
         self._frames: dict[tuple[float, int], list[int]] = {}
 
-    def _pack(self, now_s: float, source: int, key: str) -> None:
+    def _pack(self, now_s: float, source: int, key: str, bits: int | None = None) -> None:
         frame = self.frame
         capacity = 8 * (frame.frame_bytes - frame.crc_bytes - frame.tag_bytes)
         capacity -= frame.header_bits(0)
-        bits = MESSAGE_BITS.get(key, 8 * _MESSAGE_BYTES.get(key, 8))
+        if bits is None:
+            bits = MESSAGE_BITS.get(key, 8 * _MESSAGE_BYTES.get(key, 8))
         frames = self._frames.setdefault((now_s, source), [])
         if frames and frames[-1] + bits <= capacity:
             frames[-1] += bits
@@ -60,11 +61,18 @@ class TestbedMedium:
         return len(sizes), sum(sizes)
 
     def broadcast(
-        self, now_s: float, source: int, key: str, message: dict[str, Any], receivers: list[int]
+        self,
+        now_s: float,
+        source: int,
+        key: str,
+        message: dict[str, Any],
+        receivers: list[int],
+        bits: int | None = None,
     ) -> None:
+        """``bits``: the message's size when the sender knows it (an allocator's messages)."""
         self.sent += 1
-        self.bytes += _MESSAGE_BYTES.get(key, 8)
-        self._pack(now_s, source, key)
+        self.bytes += _MESSAGE_BYTES.get(key, 8) if bits is None else (bits + 7) // 8
+        self._pack(now_s, source, key, bits)
         dark = self.blackout is not None and self.blackout[0] <= now_s < self.blackout[1]
         for receiver in receivers:
             if receiver == source:

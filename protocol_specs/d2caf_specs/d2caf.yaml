@@ -94,3 +94,34 @@ messages:
         length: 8
         items: {kind: uint, max: 3}
         description: "per bucket of task ids, a 2-bit hash of the outcome, or known-and-live state, of each task in it"
+
+  - name: CbbaBid
+    description: "One CBBA bid: a task and when the bidder would be done with it (d2caf.allocation.cbba)."
+    fields:
+      - {name: task_id, kind: message, message: TaskId}
+      - {name: done_tick, kind: uint, max: 2047, description: "when the bidder would be done with the task, in 8 s ticks of the squad's clock modulo 2048 (a window of about 4.5 h around the receiver's now)"}
+
+  - name: CbbaBundle
+    id: 6
+    max_bytes: 11
+    description: "CBBA - the sender's bundle: the tasks it wins, in the order it added them, each with its bid (d2caf.allocation.cbba). A task it no longer lists, it no longer wins."
+    fields:
+      - name: bids
+        kind: array
+        max_items: 3
+        items: {kind: message, message: CbbaBid}
+
+  - name: CbbaWinners
+    id: 7
+    max_bytes: 11
+    description: "CBBA - what the sender believes of other members' winning bids, relayed to a member whose bundle contradicts them (d2caf.allocation.cbba)."
+    fields:
+      - name: winners
+        kind: array
+        max_items: 2
+        items:
+          kind: message
+          fields:
+            - {name: bid, kind: message, message: CbbaBid}
+            - {name: winner, kind: uint, max: 63, description: "the winning member (0: none)"}
+            - {name: age_s, kind: real, min: 0, max: 450, resolution: 30, clamp: true, description: "how old the sender's news of the winner is"}
