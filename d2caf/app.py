@@ -21,6 +21,7 @@ from d2caf.adapter import VehicleAdapter
 from d2caf.agent import Agent
 from d2caf.allocation.base import Allocator
 from d2caf.allocation.binding import AgentAllocation
+from d2caf.allocation.channel import ALLOCATOR_QUEUE_POLICIES, collect, deliver
 from d2caf.anti_entropy import (
     DIGEST_KEY,
     DIGEST_QUEUE_POLICY,
@@ -228,6 +229,7 @@ class Application:
                 for transition in decided.transitions:
                     events.append(self._task_event(transition.task, now_s, self.id, agent.name))
                     outgoing.append((transition.key, transition.message))
+                outgoing.extend((m.key, m.message) for m in collect(allocation.allocator, now_s))
         if events:
             report.recorded = self.world.record(events)  # durable before anything is sent
         for key, message in outgoing:
@@ -352,6 +354,7 @@ class Application:
             self._catch_up(before.last_heard_s - horizon_s, now_s)
         events = self._collaborator_events(changes)
         self.coalition.on_heard(source, now_s)
+        deliver((a.allocator for a in self.allocations.values()), source, key, message, now_s)
         if key == "d2caf.Sync":
             self.coalition.on_sync(message, now_s)
         elif key == DIGEST_KEY and self.anti_entropy is not None:
@@ -560,6 +563,7 @@ def _stream(
     if isinstance(replay, Mapping):
         frames.resume({int(k): int(v) for k, v in replay.items()})
     policies = {key: QueuePolicy(**policy) for key, policy in stream.queues.items()}
+    policies = {**ALLOCATOR_QUEUE_POLICIES, **policies}  # a stream's own policies first
     policies.setdefault(DIGEST_KEY, DIGEST_QUEUE_POLICY)
     return DataStream(
         stream.name,

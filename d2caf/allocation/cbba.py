@@ -50,7 +50,7 @@ from d2caf.allocation.base import (
 )
 from d2caf.allocation.cbba_consensus import NO_BID, TICK_S, Bid, apply, outbids, resolve
 from d2caf.allocation.solo import lost_claim
-from d2caf.errors import ConfigError
+from d2caf.errors import ConfigError, D2cafError, DecodeError
 from d2caf.parameters import Parameter, Parameters, declares
 from d2caf.tasks import Task, TaskId
 from d2caf.validation import Integer, Real
@@ -117,6 +117,28 @@ class _Heard:
     times: dict[int, float] = field(default_factory=dict)
 
 
+def _decode(source: int, key: str, message: Mapping[str, Any], now_s: float) -> _Heard | None:
+    beliefs: dict[TaskId, Bid] = {}
+    times: dict[int, float] = {source: now_s}
+    if key == BUNDLE_KEY:
+        for bid in message["bids"]:
+            task_id = TaskId.from_message(bid["task_id"])
+            beliefs[task_id] = Bid(source, tick_from_wire(int(bid["done_tick"]), now_s))
+        return _Heard(source, now_s, beliefs, True, times)
+    if key != WINNERS_KEY:
+        return None
+    for entry in message["winners"]:
+        winner = int(entry["winner"])
+        bid = entry["bid"]
+        task_id = TaskId.from_message(bid["task_id"])
+        tick = tick_from_wire(int(bid["done_tick"]), now_s)
+        beliefs[task_id] = Bid(winner, tick) if winner else NO_BID
+        if winner and winner != source:
+            age_s = float(entry.get("age_s") or 0.0)
+            times[winner] = max(times.get(winner, -math.inf), now_s - age_s)
+    return _Heard(source, now_s, beliefs, False, times)
+
+
 class CbbaAllocator(Allocator):
     """CBBA (see the module documentation)."""
 
@@ -166,25 +188,13 @@ class CbbaAllocator(Allocator):
     # -- the link ----------------------------------------------------------------------------------
     def hear(self, source: int, key: str, message: Mapping[str, Any], now_s: float) -> None:
         """A bundle or relayed winners of ``source``: kept until the next decision (it needs the
-        own id, known from the view)."""
-        beliefs: dict[TaskId, Bid] = {}
-        times: dict[int, float] = {source: now_s}
-        if key == BUNDLE_KEY:
-            for bid in message.get("bids") or ():
-                task_id = TaskId.from_message(bid["task_id"])
-                beliefs[task_id] = Bid(source, tick_from_wire(int(bid["done_tick"]), now_s))
-            self._inbox.append(_Heard(source, now_s, beliefs, True, times))
-        elif key == WINNERS_KEY:
-            for entry in message.get("winners") or ():
-                winner = int(entry["winner"])
-                bid = entry["bid"]
-                task_id = TaskId.from_message(bid["task_id"])
-                tick = tick_from_wire(int(bid["done_tick"]), now_s)
-                beliefs[task_id] = Bid(winner, tick) if winner else NO_BID
-                if winner and winner != source:
-                    age_s = float(entry.get("age_s") or 0.0)
-                    times[winner] = max(times.get(winner, -math.inf), now_s - age_s)
-            self._inbox.append(_Heard(source, now_s, beliefs, False, times))
+        own id, known from the view). A malformed one is refused whole, with what is wrong."""
+        try:
+            heard = _decode(source, key, message, now_s)
+        except (KeyError, TypeError, ValueError, D2cafError) as exc:
+            raise DecodeError(f"{key} from {source}: malformed: {exc!r}") from exc
+        if heard is not None:
+            self._inbox.append(heard)
 
     def outgoing(self, now_s: float) -> list[AllocatorMessage]:
         out: list[AllocatorMessage] = []
@@ -230,8 +240,8 @@ class CbbaAllocator(Allocator):
         self._me, self._period_s = me, view.announcement_period_s
         if self._first_s is None:
             self._first_s = now
-        live = self._live(view)
-        self._consensus(live, now)
+        self._consensus(self._live(view), now)
+        live = self._live(view)  # with the senders just heard
         biddable = self._prune(view, live)
         out: list[Decision] = []
         running = view.running_task
@@ -279,7 +289,7 @@ class CbbaAllocator(Allocator):
                     theirs.winner == heard.source
                     and not after.none
                     and after.winner not in (heard.source, me)
-                    and after.winner in live
+                    and (after.winner in live or after.winner in self.times)
                 ):
                     # the sender missed a better bid: tell it (the own bundle tells it ours)
                     news_s = self.times.get(after.winner, heard.now_s)

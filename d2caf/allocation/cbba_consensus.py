@@ -114,9 +114,7 @@ def _sender_wins(receiver: int, sender: int, theirs: Bid, mine: Bid, times: _Tim
     return Action.UPDATE if times.newer(z_i) or outbids(theirs, mine) else Action.LEAVE
 
 
-def _third_party_wins(
-    receiver: int, sender: int, theirs: Bid, mine: Bid, times: _Times
-) -> Action:
+def _third_party_wins(receiver: int, sender: int, theirs: Bid, mine: Bid, times: _Times) -> Action:
     """Rows where the sender says a third member m wins the task."""
     m, z_i = theirs.winner, mine.winner
     if z_i == receiver:
