@@ -8,5 +8,6 @@ seeds: fixed            # 10001..10100: judge here, never tune here (tuning: `se
 allocators:
   - lalliance
   - auction
+  - cbba
   - solo
   - oracle              # the oracle's plan, followed by every vehicle

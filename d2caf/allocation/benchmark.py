@@ -91,6 +91,7 @@ class Contender:
 DEFAULT_CONTENDERS: tuple[Contender, ...] = (
     Contender("lalliance"),
     Contender("auction"),
+    Contender("cbba"),
     Contender("solo"),
     Contender("oracle", label="oracle plan"),
 )

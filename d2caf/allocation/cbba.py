@@ -151,8 +151,9 @@ class CbbaAllocator(Allocator):
         max_bundle: int = 3,
         alive_periods: float = 6.0,
         settle_periods: float = 0.5,
-        min_send_periods: float = 0.25,
+        min_send_periods: float = 0.5,
         refresh_periods: float = 5.0,
+        repeat_periods: float | None = 1.0,
         warmup_periods: float = 1.0,
         give_up_factor: float = 3.0,
         trace_records: int = 64,
@@ -163,6 +164,7 @@ class CbbaAllocator(Allocator):
         self.settle_periods = settle_periods
         self.min_send_periods = min_send_periods
         self.refresh_periods = refresh_periods
+        self.repeat_periods = repeat_periods
         self.warmup_periods = warmup_periods
         self.give_up_factor = give_up_factor
         self.beliefs: dict[TaskId, Bid] = {}
@@ -178,7 +180,8 @@ class CbbaAllocator(Allocator):
         self._first_s: float | None = None
         self._won_s: dict[TaskId, float] = {}
         self._inbox: list[_Heard] = []
-        self._relay: dict[TaskId, tuple[Bid, float]] = {}
+        self._relay: dict[TaskId, None] = {}
+        """Tasks whose winner to relay (a dict: in the order asked for)."""
         self._sent_bundle: tuple[tuple[TaskId, int], ...] | None = None
         self._sent_s = -math.inf
         self._repeat_due_s: float | None = None
@@ -213,26 +216,44 @@ class CbbaAllocator(Allocator):
             ]
             message = {"bids": bids}
             out.append(AllocatorMessage(BUNDLE_KEY, message, message_bits(BUNDLE_KEY, message)))
-            self._repeat_due_s = now_s + self._period_s if changed else None
+            repeat = self.repeat_periods
+            self._repeat_due_s = (
+                now_s + repeat * self._period_s if changed and repeat is not None else None
+            )
             self._sent_bundle, self._sent_s = current, now_s
         if self._relay and now_s - self._relay_sent_s >= gap_s:
-            winners = []
-            for task_id, (bid, news_s) in list(self._relay.items())[:_MAX_WINNERS]:
-                del self._relay[task_id]
-                winners.append(
-                    {
-                        "bid": {
-                            "task_id": task_id.to_message(),
-                            "done_tick": _wire(bid.done_tick, now_s),
-                        },
-                        "winner": bid.winner,
-                        "age_s": min(_AGE_MAX_S, max(0.0, now_s - news_s)),
-                    }
-                )
-            message = {"winners": winners}
-            out.append(AllocatorMessage(WINNERS_KEY, message, message_bits(WINNERS_KEY, message)))
-            self._relay_sent_s = now_s
+            relay = self._relay_message(now_s)
+            if relay is not None:
+                out.append(relay)
+                self._relay_sent_s = now_s
         return out
+
+    def _relay_message(self, now_s: float) -> AllocatorMessage | None:
+        """The winners to relay, as believed now (a belief that changed since the relay was
+        asked for is said as it is now; one that became the own bid or none is not said)."""
+        winners: list[dict[str, Any]] = []
+        for task_id in list(self._relay):
+            if len(winners) == _MAX_WINNERS:
+                break
+            del self._relay[task_id]
+            bid = self.beliefs.get(task_id, NO_BID)
+            if bid.none or bid.winner == self._me:
+                continue
+            news_s = self.times.get(bid.winner, now_s)
+            winners.append(
+                {
+                    "bid": {
+                        "task_id": task_id.to_message(),
+                        "done_tick": _wire(bid.done_tick, now_s),
+                    },
+                    "winner": bid.winner,
+                    "age_s": min(_AGE_MAX_S, max(0.0, now_s - news_s)),
+                }
+            )
+        if not winners:
+            return None
+        message = {"winners": winners}
+        return AllocatorMessage(WINNERS_KEY, message, message_bits(WINNERS_KEY, message))
 
     # -- deciding ------------------------------------------------------------------------------------
     def decide(self, view: AllocationView) -> list[Decision]:
@@ -292,8 +313,7 @@ class CbbaAllocator(Allocator):
                     and (after.winner in live or after.winner in self.times)
                 ):
                     # the sender missed a better bid: tell it (the own bundle tells it ours)
-                    news_s = self.times.get(after.winner, heard.now_s)
-                    self._relay[task_id] = (after, news_s)
+                    self._relay[task_id] = None
             for member, news_s in sender_times.items():
                 if member != me:
                     self.times[member] = max(self.times.get(member, -math.inf), news_s)
@@ -521,7 +541,7 @@ CBBA_PARAMETERS = Parameters(
     Parameter(
         "min_send_periods",
         Real(above=0),
-        0.25,
+        0.5,
         "at most one CbbaBundle (and one CbbaWinners) per this many periods",
     ),
     Parameter(
@@ -529,6 +549,12 @@ CBBA_PARAMETERS = Parameters(
         Real(above=0),
         5.0,
         "an unchanged bundle is said again every this many periods",
+    ),
+    Parameter(
+        "repeat_periods",
+        Real(above=0),
+        1.0,
+        "a changed bundle is said once more this many periods later (none: not repeated)",
     ),
     Parameter(
         "warmup_periods",
