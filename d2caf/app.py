@@ -21,7 +21,7 @@ from d2caf.adapter import VehicleAdapter
 from d2caf.agent import Agent
 from d2caf.allocation.base import Allocator
 from d2caf.allocation.binding import AgentAllocation
-from d2caf.allocation.channel import ALLOCATOR_QUEUE_POLICIES, collect, deliver
+from d2caf.allocation.channel import ALLOCATOR_QUEUE_POLICIES, deliver, outgoing_messages
 from d2caf.anti_entropy import (
     DIGEST_KEY,
     DIGEST_QUEUE_POLICY,
@@ -229,7 +229,7 @@ class Application:
                 for transition in decided.transitions:
                     events.append(self._task_event(transition.task, now_s, self.id, agent.name))
                     outgoing.append((transition.key, transition.message))
-                outgoing.extend((m.key, m.message) for m in collect(allocation.allocator, now_s))
+                outgoing.extend(outgoing_messages(allocation.allocator, now_s, report.errors))
         if events:
             report.recorded = self.world.record(events)  # durable before anything is sent
         for key, message in outgoing:

@@ -15,10 +15,10 @@ from collections.abc import Iterable, Mapping
 from typing import Any
 
 from d2caf.allocation.base import Allocator, AllocatorMessage
-from d2caf.errors import UsageError
+from d2caf.errors import D2cafError, UsageError
 from d2caf.link.queue import QueuePolicy
 
-__all__ = ["ALLOCATOR_QUEUE_POLICIES", "collect", "deliver"]
+__all__ = ["ALLOCATOR_QUEUE_POLICIES", "collect", "deliver", "outgoing_messages"]
 
 _STATE_LIKE = QueuePolicy(priority=1.0, ttl_s=120.0, max_queued=1)
 """A newer belief replaces one not sent yet: the messages say a state, not a change."""
@@ -59,3 +59,15 @@ def collect(allocator: Allocator, now_s: float) -> list[AllocatorMessage]:
                 f"in message_keys (declared: {declared})"
             )
     return out
+
+
+def outgoing_messages(
+    allocator: Allocator, now_s: float, errors: list[str]
+) -> list[tuple[str, dict[str, Any]]]:
+    """:func:`collect` for an instance: ``(key, message)`` pairs to send; an allocator that
+    fails does not stop the instance: its error goes into ``errors`` and nothing is sent."""
+    try:
+        return [(m.key, m.message) for m in collect(allocator, now_s)]
+    except D2cafError as exc:
+        errors.append(f"allocator {allocator.key!r}: outgoing: {exc}")
+        return []

@@ -28,7 +28,7 @@ from d2caf.allocation.cbba import (
     tick_of,
 )
 from d2caf.allocation.cbba_consensus import Bid
-from d2caf.allocation.channel import collect, deliver
+from d2caf.allocation.channel import collect, deliver, outgoing_messages
 from d2caf.allocation.testbed import SimVehicle, run_testbed, small_instance
 from d2caf.codec import load_codec_set
 from d2caf.errors import ConfigError, DecodeError, UsageError
@@ -248,6 +248,10 @@ def test_the_channel_routes_by_key_and_refuses_undeclared_messages() -> None:
 
     with pytest.raises(UsageError, match=re.escape("sent 'd2caf.Nope', which it does not declare")):
         collect(Rogue(), 0.0)
+    # in an instance the error is reported and nothing is sent: the instance goes on
+    errors: list[str] = []
+    assert outgoing_messages(Rogue(), 0.0, errors) == []
+    assert len(errors) == 1 and "allocator 'cbba': outgoing:" in errors[0]
 
 
 def _rogue() -> list[AllocatorMessage]:
