@@ -150,11 +150,11 @@ class CbbaAllocator(Allocator):
         *,
         max_bundle: int = 3,
         alive_periods: float = 6.0,
-        settle_periods: float = 0.5,
+        settle_periods: float = 0.25,
         min_send_periods: float = 0.5,
         refresh_periods: float = 5.0,
         repeat_periods: float | None = 1.0,
-        warmup_periods: float = 1.0,
+        warmup_periods: float = 0.0,
         give_up_factor: float = 3.0,
         trace_records: int = 64,
     ) -> None:
@@ -535,7 +535,7 @@ CBBA_PARAMETERS = Parameters(
     Parameter(
         "settle_periods",
         Real(at_least=0),
-        0.5,
+        0.25,
         "a task is started once held this long in the bundle",
     ),
     Parameter(
@@ -559,7 +559,7 @@ CBBA_PARAMETERS = Parameters(
     Parameter(
         "warmup_periods",
         Real(at_least=0),
-        1.0,
+        0.0,
         "a member that just started listens this long before it starts a task",
     ),
     Parameter(
