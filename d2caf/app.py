@@ -21,6 +21,7 @@ from d2caf.adapter import VehicleAdapter
 from d2caf.agent import Agent
 from d2caf.allocation.base import Allocator
 from d2caf.allocation.binding import AgentAllocation
+from d2caf.allocation.channel import ALLOCATOR_QUEUE_POLICIES, deliver, outgoing_messages
 from d2caf.anti_entropy import (
     DIGEST_KEY,
     DIGEST_QUEUE_POLICY,
@@ -234,6 +235,7 @@ class Application:
                 for transition in decided.transitions:
                     events.append(self._task_event(transition.task, now_s, self.id, agent.name))
                     outgoing.append((transition.key, transition.message))
+                outgoing.extend(outgoing_messages(allocation.allocator, now_s, report.errors))
         for transition in self.decomposer.step(self.tasks, self.agents, self.collaborators, now_s):
             events.append(self._task_event(transition.task, now_s, self.id, "decomposed here"))
             outgoing.append((transition.key, transition.message))
@@ -367,6 +369,7 @@ class Application:
         self.coalition.on_heard(source, now_s)
         if self.waterspace is not None:  # its reservations live on while it talks
             self.waterspace.heard_from(source, now_s)
+        deliver((a.allocator for a in self.allocations.values()), source, key, message, now_s)
         if key == "d2caf.Sync":
             self.coalition.on_sync(message, now_s)
         elif key == RESERVATION_KEY and self.waterspace is not None:
@@ -578,6 +581,7 @@ def _stream(
     if isinstance(replay, Mapping):
         frames.resume({int(k): int(v) for k, v in replay.items()})
     policies = {key: QueuePolicy(**policy) for key, policy in stream.queues.items()}
+    policies = {**ALLOCATOR_QUEUE_POLICIES, **policies}  # a stream's own policies first
     policies.setdefault(DIGEST_KEY, DIGEST_QUEUE_POLICY)
     policies.setdefault(RESERVATION_KEY, RESERVATION_QUEUE_POLICY)
     return DataStream(
