@@ -21,27 +21,25 @@ from d2caf.adapter import VehicleAdapter
 from d2caf.agent import Agent
 from d2caf.allocation.base import Allocator
 from d2caf.allocation.binding import AgentAllocation
-from d2caf.allocation.channel import ALLOCATOR_QUEUE_POLICIES, deliver, outgoing_messages
+from d2caf.allocation.channel import deliver, outgoing_messages
 from d2caf.anti_entropy import (
     DIGEST_KEY,
-    DIGEST_QUEUE_POLICY,
     AntiEntropy,
     AntiEntropySettings,
 )
+from d2caf.app_streams import build_stream, build_transport, counter_key, replay_key
 from d2caf.coalition import Coalition
 from d2caf.codec import CodecRegistry, load_codec_set
 from d2caf.collaborators import CollaboratorChange, CollaboratorManager, Liveness
-from d2caf.comms import CommunicationsManager, DataStream, StepReport
-from d2caf.config import AgentConfig, InstanceConfig, StreamConfig
+from d2caf.comms import CommunicationsManager, StepReport
+from d2caf.config import AgentConfig, InstanceConfig
 from d2caf.decomposer import Decomposer
 from d2caf.errors import ConfigError, D2cafError, PluginError
-from d2caf.link.frames import FrameCodec, FrameConfig
-from d2caf.link.queue import OutgoingQueues, QueuePolicy
 from d2caf.plugins import PluginRegistry
 from d2caf.plugins import registry as default_plugins
 from d2caf.tasks import Task, TaskArea, TaskId, TaskManager, TaskTransition
 from d2caf.transport import Transport
-from d2caf.waterspace import RESERVATION_KEY, RESERVATION_QUEUE_POLICY
+from d2caf.waterspace import RESERVATION_KEY
 from d2caf.waterspace_routes import attach
 from d2caf.world import Event, MemoryStore, Store, WorldModel
 
@@ -59,9 +57,6 @@ what a peer misses of all of them, anti-entropy tells it later (d2caf.anti_entro
 send, as before the digests, would put the default mission over its 30 B per instance per
 minute with them."""
 _REANNOUNCE_SPAN_PERIODS = sum(_REANNOUNCE_GROWTH**k for k in range(_REANNOUNCE_TIMES - 1))
-
-_COUNTER_RESERVE = 64
-"""Frame counters are persisted in blocks: a restart skips at most this many, never reuses one."""
 
 
 @dataclass
@@ -149,9 +144,9 @@ class Application:
             for stream_config in config.streams:
                 transport = given_transports.get(stream_config.name)
                 if transport is None:
-                    transport = _transport(stream_config, config, plugins)
+                    transport = build_transport(stream_config, config, plugins)
                     opened.callback(_close_quietly, transport.close)
-                comms.add_stream(_stream(stream_config, transport, registry, world, config.id))
+                comms.add_stream(build_stream(stream_config, transport, registry, world, config.id))
             agents: list[Agent] = []
             for agent in config.agents:
                 if dictionary is None:  # parse_config reports it; a hand-made config may not
@@ -221,21 +216,7 @@ class Application:
         events.extend(self._collaborator_events(self.collaborators.step(now_s)))
         outgoing: list[tuple[str, dict[str, Any]]] = []
         for agent in self.agents:
-            self.coalition.set_capabilities(agent.capability_bits(now_s))
-            done = agent.step(now_s, self.tasks, self.coalition.squad_size)
-            report.errors.extend(done.errors)
-            for transition in done.transitions:
-                events.append(self._task_event(transition.task, now_s, self.id, agent.name))
-                outgoing.append((transition.key, transition.message))
-            outgoing.extend(done.messages)
-            allocation = self.allocations.get(agent.name)
-            if allocation is not None and self.tasks is not None:
-                decided = allocation.step(self.tasks, self.collaborators, now_s)
-                report.errors.extend(decided.errors)
-                for transition in decided.transitions:
-                    events.append(self._task_event(transition.task, now_s, self.id, agent.name))
-                    outgoing.append((transition.key, transition.message))
-                outgoing.extend(outgoing_messages(allocation.allocator, now_s, report.errors))
+            self._step_agent(agent, now_s, report, events, outgoing)
         for transition in self.decomposer.step(self.tasks, self.agents, self.collaborators, now_s):
             events.append(self._task_event(transition.task, now_s, self.id, "decomposed here"))
             outgoing.append((transition.key, transition.message))
@@ -254,6 +235,31 @@ class Application:
             self._send("d2caf.Sync", sync, now_s, report)
         self._save_replay_state(now_s)
         return report
+
+    def _step_agent(
+        self,
+        agent: Agent,
+        now_s: float,
+        report: AppReport,
+        events: list[Event],
+        outgoing: list[tuple[str, dict[str, Any]]],
+    ) -> None:
+        """One agent's step and its allocator's: their events and messages join the step's."""
+        self.coalition.set_capabilities(agent.capability_bits(now_s))
+        done = agent.step(now_s, self.tasks, self.coalition.squad_size)
+        report.errors.extend(done.errors)
+        for transition in done.transitions:
+            events.append(self._task_event(transition.task, now_s, self.id, agent.name))
+            outgoing.append((transition.key, transition.message))
+        outgoing.extend(done.messages)
+        allocation = self.allocations.get(agent.name)
+        if allocation is not None and self.tasks is not None:
+            decided = allocation.step(self.tasks, self.collaborators, now_s)
+            report.errors.extend(decided.errors)
+            for transition in decided.transitions:
+                events.append(self._task_event(transition.task, now_s, self.id, agent.name))
+                outgoing.append((transition.key, transition.message))
+            outgoing.extend(outgoing_messages(allocation.allocator, now_s, report.errors))
 
     def _note_outcome(self, key: str, message: Mapping[str, Any], now_s: float) -> None:
         """A task created here, and an outcome announced here (done, failed, abandoned,
@@ -337,7 +343,7 @@ class Application:
             return
         self._replay_saved_s = now_s
         for stream in self.comms.streams().values():
-            self.world.meta_set(_replay_key(stream.name), stream.frames.replay_state())
+            self.world.meta_set(replay_key(stream.name), stream.frames.replay_state())
 
     def execute(self, agent_name: str, task_id: TaskId, *, now_s: float) -> Task:
         """An allocator's decision: the agent claims and starts the task (recorded, then sent)."""
@@ -461,8 +467,8 @@ class Application:
             with contextlib.suppress(D2cafError):
                 agent.close(now_s)
         for stream in self.comms.streams().values():
-            self.world.meta_set(_counter_key(stream.name), stream.frames.next_counter)
-            self.world.meta_set(_replay_key(stream.name), stream.frames.replay_state())
+            self.world.meta_set(counter_key(stream.name), stream.frames.next_counter)
+            self.world.meta_set(replay_key(stream.name), stream.frames.replay_state())
             stream.transport.close()
         self.world.close()
 
@@ -522,72 +528,3 @@ def _adapter(agent: AgentConfig, plugins: PluginRegistry) -> VehicleAdapter:
     if not isinstance(adapter, VehicleAdapter):
         raise PluginError(f"adapters plugin {agent.adapter.kind!r} did not give a VehicleAdapter")
     return adapter
-
-
-def _counter_key(stream: str) -> str:
-    return f"frames.{stream}.next_counter"
-
-
-def _replay_key(stream: str) -> str:
-    return f"frames.{stream}.replay"
-
-
-def _transport(stream: StreamConfig, config: InstanceConfig, plugins: PluginRegistry) -> Transport:
-    factory = plugins.load("transports", stream.transport.kind)
-    transport = factory(stream.transport.params, node=config.id, name=stream.name)
-    if not isinstance(transport, Transport):
-        raise PluginError(f"transports plugin {stream.transport.kind!r} did not give a Transport")
-    return transport
-
-
-class _CountingFrames(FrameCodec):
-    """A FrameCodec that reserves its counters in the world model before using them."""
-
-    def __init__(self, world: WorldModel, stream: str, *args: Any, **kwargs: Any) -> None:
-        self._world = world
-        self._stream = stream
-        super().__init__(*args, **kwargs)
-        self._reserved = self.next_counter
-
-    def build(self, *args: Any, **kwargs: Any) -> Any:
-        if self.next_counter >= self._reserved:
-            # committed before the frame exists: a restart never reuses a counter
-            self._reserved = self.next_counter + _COUNTER_RESERVE
-            self._world.meta_set(_counter_key(self._stream), self._reserved)
-        return super().build(*args, **kwargs)
-
-
-def _stream(
-    stream: StreamConfig,
-    transport: Transport,
-    registry: CodecRegistry,
-    world: WorldModel,
-    local_id: int,
-) -> DataStream:
-    codec_set = registry.find_set(stream.message_set)
-    frame_config = FrameConfig(**stream.frame)
-    link_bytes = getattr(transport, "frame_bytes", None)
-    if isinstance(link_bytes, int) and frame_config.frame_bytes > link_bytes:
-        # every frame longer than the link takes would be refused at each send, for ever
-        raise ConfigError(
-            f"streams.{stream.name}.frame.frame_bytes: {frame_config.frame_bytes} is more than "
-            f"its transport carries ({link_bytes}); lower it or set the transport's frame_bytes"
-        )
-    first = int(world.meta_get(_counter_key(stream.name), 0))
-    frames = _CountingFrames(
-        world, stream.name, codec_set, frame_config, local_id=local_id, first_counter=first
-    )
-    replay = world.meta_get(_replay_key(stream.name))
-    if isinstance(replay, Mapping):
-        frames.resume({int(k): int(v) for k, v in replay.items()})
-    policies = {key: QueuePolicy(**policy) for key, policy in stream.queues.items()}
-    policies = {**ALLOCATOR_QUEUE_POLICIES, **policies}  # a stream's own policies first
-    policies.setdefault(DIGEST_KEY, DIGEST_QUEUE_POLICY)
-    policies.setdefault(RESERVATION_KEY, RESERVATION_QUEUE_POLICY)
-    return DataStream(
-        stream.name,
-        transport,
-        frames,
-        OutgoingQueues(policies),
-        min_frame_interval_s=stream.min_frame_interval_s,
-    )
