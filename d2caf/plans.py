@@ -17,7 +17,7 @@ from __future__ import annotations
 import functools
 import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 from d2caf.adapter import Prediction
@@ -67,8 +67,9 @@ class PlanParams:
     reacquire_dwell_s: float = 120.0
     identify_hold_s: float = 300.0
     neutralize_hold_s: float = 600.0
-    avoid: Avoidance | None = None
-    """Routes every plan around reserved and no-go water (None: straight lines)."""
+    avoid: Avoidance | None = field(default=None, metadata={"configured": False})
+    """Routes every plan around reserved and no-go water (None: straight lines). Wired by the
+    instance (d2caf.waterspace_routes), not a parameter of a configuration."""
 
     def __post_init__(self) -> None:
         for name in (

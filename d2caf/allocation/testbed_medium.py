@@ -13,7 +13,7 @@ from d2caf.tasks import TASK_UPDATE_KEY
 __all__ = ["MESSAGE_BITS", "TestbedMedium"]
 
 _MESSAGE_BYTES = {"d2caf.Status": 16, "d2caf.Task": 14, TASK_UPDATE_KEY: 6}
-MESSAGE_BITS = {"d2caf.Status": 124, "d2caf.Task": 112, TASK_UPDATE_KEY: 48}
+MESSAGE_BITS = {"d2caf.Status": 124, "d2caf.Task": 129, TASK_UPDATE_KEY: 48}
 """The largest size in bits of each message of the shipped ``d2caf`` set (its ``max_bits``): what
 the frame count packs (the core does not import the codecs, so they are stated here)."""
 

@@ -25,8 +25,10 @@ def test_the_model_declarations_have_the_classes_defaults() -> None:
         (PlanParams, PLAN_PARAMETERS),
         (PerformanceModel, PERFORMANCE_PARAMETERS),
     ):
-        assert declared.names == tuple(f.name for f in fields(cls))
-        assert declared.defaults() == {f.name: f.default for f in fields(cls)}
+        # a field the instance wires at run time (the waterspace router) is no parameter
+        configured = [f for f in fields(cls) if f.metadata.get("configured", True)]
+        assert declared.names == tuple(f.name for f in configured)
+        assert declared.defaults() == {f.name: f.default for f in configured}
 
 
 @pytest.mark.parametrize("key", sorted(DECLARED))

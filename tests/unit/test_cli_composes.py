@@ -17,7 +17,7 @@ from d2caf.runtime.runner import JsonLog
 from d2caf_sitl.scenario import load_scenario, scenario_file, shipped_scenarios
 from d2caf_sitl.squad_console import SquadConsole, squad_line
 
-SHIPPED = {"default", "small_mission", "small_processes", "soak", "squad20"}
+SHIPPED = {"clearance", "default", "small_mission", "small_processes", "soak", "squad20"}
 
 
 def d2caf(*argv: str, cwd: Path) -> subprocess.CompletedProcess[str]:
@@ -43,7 +43,7 @@ def test_an_unknown_scenario_names_the_shipped_ones(capsys: pytest.CaptureFixtur
     captured = capsys.readouterr()
     assert captured.out == ""
     assert captured.err.startswith("d2caf: error: scenario 'nowhere': no such file")
-    assert "shipped: default, small_mission" in captured.err
+    assert "shipped: clearance, default, small_mission" in captured.err
 
 
 def test_scenario_list(capsys: pytest.CaptureFixture[str]) -> None:

@@ -143,6 +143,7 @@ def test_the_state_has_status_tasks_collaborators_links_and_task_types() -> None
             "reacquire": "point",
             "identify": "point",
             "neutralize": "point",
+            "clearance": "area",
         }
         assert state["area"] is None and state["vehicles"] == []
 
