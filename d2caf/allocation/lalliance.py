@@ -33,13 +33,12 @@ from __future__ import annotations
 import math
 import statistics
 from collections import deque
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 from d2caf.allocation.base import (
     HELD_STATES,
-    TRACE_RECORDS,
     AllocationView,
     Allocator,
     Decision,
@@ -47,61 +46,18 @@ from d2caf.allocation.base import (
     Teammate,
     needs_doing,
 )
-from d2caf.allocation.lalliance_plan import PlannedDue, SquadPlan, fast_delays
-from d2caf.allocation.oracle_exact import EXACT_MAX_TASKS
+from d2caf.allocation.lalliance_params import LALLIANCE_PARAMETERS, LAllianceParams
+from d2caf.allocation.lalliance_plan import PlannedDue, SquadPlan, fast_delays, heard_on_tasks
 from d2caf.allocation.solo import SoloScheduler, lost_claim
 from d2caf.allocation.trace import MotivationRecord
 from d2caf.errors import ConfigError
-from d2caf.parameters import Parameter, Parameters, declares
+from d2caf.parameters import declares
 from d2caf.tasks import Task, TaskId
-from d2caf.validation import Boolean, Integer, Kind, Real
 
 __all__ = ["LALLIANCE_PARAMETERS", "LAllianceAllocator", "LAllianceParams", "lalliance_allocator"]
 
 
-@dataclass(frozen=True)
-class LAllianceParams:
-    """Parameters; windows are multiples of the announcement period P (``*_periods``)."""
-
-    theta: float = 1.0
-    """The activation threshold θ."""
-    tau_periods: float = 5.0
-    """τ_i: a teammate counts as on a task if heard on it within τ (5 P: at 50 % loss, five
-    announcements in a row are lost 3 % of the time)."""
-    alone_periods: float = 6.0
-    """No teammate heard within this: solo."""
-    min_delay_periods: float = 0.1
-    max_delay_periods: float = 3.0
-    """δ_fast maps task times onto [min_delay, max_delay] seconds to reach θ."""
-    warmup_periods: float = 1.0
-    """A vehicle that just started listens this long before it starts a task (it has heard
-    every teammate once, on a clean link)."""
-    mu: int = 5
-    """μ: how many past durations of (vehicle, task type) are learned from."""
-    margin: float = 0.25
-    """Slack on a predicted (not learned) task time, and on when a task the squad plan gives
-    another member is due."""
-    lambda_factor: float = 3.0
-    """λ = lambda_factor · ψ: give up a task active for longer."""
-    lookahead: bool = True
-    """Our twist: the tasks i "does best" are those the squad plan (every member runs
-    :func:`~d2caf.allocation.planning.plan_routes` on common knowledge) gives to i, first on its
-    route first; needs ``estimate`` and ``own_position`` in the view. False: Parker's rule."""
-    longest_first: bool = True
-    """Parker's order for the tasks i does best (longest first); False: shortest first."""
-    exact_plan_tasks: int = 12
-    """The squad plan is solved exactly (the makespan optimum) up to this many open tasks;
-    beyond, by the planner's auction and local search. 0: never exactly."""
-    trace_records: int = 64
-
-    def __post_init__(self) -> None:
-        if self.min_delay_periods >= self.max_delay_periods:
-            raise ConfigError(
-                "allocator.max_delay_periods: must be > min_delay_periods "
-                f"({self.min_delay_periods:g}), got {self.max_delay_periods:g}"
-            )
-        if self.lambda_factor <= 1.0:
-            raise ConfigError(f"allocator.lambda_factor: must be > 1, got {self.lambda_factor:g}")
+_DEFAULT_PARAMS = LAllianceParams()
 
 
 @dataclass
@@ -118,12 +74,14 @@ class LAllianceAllocator(Allocator):
 
     key = "lalliance"
 
-    def __init__(self, params: LAllianceParams = LAllianceParams()) -> None:
+    def __init__(self, params: LAllianceParams = _DEFAULT_PARAMS) -> None:
         super().__init__(trace_records=params.trace_records)
         self.params = params
         self.motivation: dict[TaskId, float] = {}
         self._last_s: float | None = None
         self._first_s: float | None = None
+        self._started_any = False  # the warm-up ends with the first task started
+        self._provisional: TaskId | None = None  # first task, taken before anyone was heard
         self._on: dict[tuple[int, TaskId], _OnTask] = {}
         self._durations: dict[tuple[int, str], deque[float]] = {}
         self._ratios: dict[tuple[int, str], deque[float]] = {}
@@ -198,8 +156,24 @@ class LAllianceAllocator(Allocator):
 
         running = view.running_task
         if running is not None:
+            self._started_any = True
+            if running == self._provisional and now - self._first_s >= p.warmup_periods * period:
+                self._provisional = None
+                switch = self._confirm(view, tasks, live, running)
+                if switch is not None:
+                    return [switch]
             return self._active(view, running, tasks, tau)
-        if now - self._first_s < p.warmup_periods * period:
+        if not live and not self._started_any:
+            # nobody heard yet (the mission's start): rather than wait, take what the solo
+            # scheduler would, at once, and check it against the squad plan after the warm-up
+            holders = {t.vehicle for t in tasks.values() if t.state in HELD_STATES and t.vehicle}
+            decisions = self._solo.decide_alone(view, live=holders - {view.vehicle_id})
+            for decision in decisions:
+                if decision.kind is DecisionKind.START:
+                    self._provisional = decision.task_id
+                    self._started_any = True
+            return decisions
+        if now - self._first_s < p.warmup_periods * period and not self._started_any:
             dt = 0.0  # listening first: motivation grows once the warm-up is over
         self._expected.clear()
         return self._idle(view, tasks, live, tau, dt)
@@ -209,21 +183,7 @@ class LAllianceAllocator(Allocator):
         now = view.now_s
         seen: set[tuple[int, TaskId]] = set()
         self._reset = set()
-        mates = {m.vehicle_id: m for m in view.teammates}
-        heard_by: dict[int, dict[TaskId, float]] = {}
-        for mate in view.teammates:
-            if mate.current_task is not None:
-                when = mate.status_s if mate.status_s is not None else mate.last_heard_s
-                heard_by.setdefault(mate.vehicle_id, {})[mate.current_task] = when
-        for task in tasks.values():
-            k = task.vehicle
-            if task.state not in HELD_STATES or k is None or k == view.vehicle_id:
-                continue
-            # its claim is hearing k on it, unless a later Status of k says otherwise
-            status_s = mates[k].status_s if k in mates else None
-            heard = heard_by.setdefault(k, {})
-            if task.id in heard or status_s is None or task.updated_s >= status_s:
-                heard[task.id] = max(heard.get(task.id, -math.inf), task.updated_s)
+        heard_by = heard_on_tasks(view, tasks)
         for k, heard in heard_by.items():
             for task_id, heard_s in heard.items():
                 heard_task = tasks.get(task_id)
@@ -243,6 +203,28 @@ class LAllianceAllocator(Allocator):
         for key in list(self._on):
             if key not in seen:
                 del self._on[key]
+
+    def _confirm(
+        self,
+        view: AllocationView,
+        tasks: Mapping[TaskId, Task],
+        live: list[Teammate],
+        running: TaskId,
+    ) -> Decision | None:
+        """After the warm-up, the first task taken alone against the squad plan: a YIELD when
+        the plan does not start this vehicle on it (None: keep it)."""
+        if not self.params.lookahead:
+            return None
+        plan = SquadPlan(exact_max_tasks=self.params.exact_plan_tasks)
+        route = plan.first_route(view, tasks, live)
+        if route is None:
+            return None
+        if route and route[0] == running:
+            self.trace.event(view.now_s, running, "keep", "the squad plan starts it here too")
+            return None
+        first = f"starts this vehicle on {route[0]}" if route else "gives this vehicle nothing"
+        reason = f"re-plan after the warm-up: the squad plan {first}"
+        return self._log(view.now_s, Decision(DecisionKind.YIELD, running, reason))
 
     def _active(
         self, view: AllocationView, running: TaskId, tasks: Mapping[TaskId, Task], tau: float
@@ -443,9 +425,14 @@ class LAllianceAllocator(Allocator):
         reason = f"m={-neg_m:.3f} >= θ={self.params.theta:g} ({why}){holder}"
         self.motivation.clear()
         self._expected[task_id] = prediction.duration_s
+        if self._first_s is not None and now - self._first_s < self._warmup_s(view):
+            self._provisional = task_id  # taken in the warm-up: checked at its end
         return self._log(now, Decision(DecisionKind.START, task_id, reason, prediction.duration_s))
 
     # -- pieces --------------------------------------------------------------------------------
+    def _warmup_s(self, view: AllocationView) -> float:
+        return self.params.warmup_periods * view.announcement_period_s
+
     def _mate_time(self, vehicle_id: int, task: Task, view: AllocationView) -> float:
         prediction = view.teammate_predictions.get((vehicle_id, task.id))
         if prediction is None or not prediction.feasible:
@@ -542,43 +529,6 @@ def _mean_plus_std(values: deque[float]) -> float:
     mean = statistics.fmean(values)
     std = statistics.pstdev(values) if len(values) > 1 else 0.0
     return mean + std
-
-
-_DEFAULT = LAllianceParams()
-_DECLARED: dict[str, tuple[Kind[Any], str]] = {  # name: (kind, meaning); defaults: the fields'
-    "theta": (Real(above=0), "θ, the activation threshold"),
-    "tau_periods": (Real(above=0), "τ: a teammate is on a task if heard on it within τ"),
-    "alone_periods": (Real(above=0), "no teammate heard within it: solo"),
-    "warmup_periods": (Real(at_least=0), "after a start, listen this long before taking a task"),
-    "min_delay_periods": (Real(above=0), "δ_fast's shortest time to reach θ"),
-    "max_delay_periods": (Real(above=0), "δ_fast's longest time to reach θ"),
-    "mu": (Integer(at_least=1), "μ: how many past durations of a vehicle on a task type count"),
-    "margin": (Real(at_least=0), "slack on a predicted task time and on a planned due time"),
-    "lambda_factor": (Real(above=1), "λ = lambda_factor × ψ: give up a task active longer"),
-    "lookahead": (Boolean(), "order what the vehicle does best by the squad's route plan"),
-    "longest_first": (Boolean(), "Parker's order of the tasks done best; false: shortest first"),
-    "exact_plan_tasks": (
-        Integer(at_least=0, at_most=EXACT_MAX_TASKS),
-        "solve the squad plan exactly up to this many open tasks (0: never)",
-    ),
-}
-
-
-def _delays_in_order(values: Mapping[str, Any]) -> Iterator[tuple[str, str]]:
-    low, high = values["min_delay_periods"], values["max_delay_periods"]
-    if low >= high:
-        yield "max_delay_periods", f"must be more than min_delay_periods ({low:g}), got {high:g}"
-
-
-LALLIANCE_PARAMETERS = Parameters(
-    *(
-        Parameter(name, kind, getattr(_DEFAULT, name), doc)
-        for name, (kind, doc) in _DECLARED.items()
-    ),
-    TRACE_RECORDS,
-    rules=[_delays_in_order],
-)
-"""The ``lalliance`` plugin's parameters: :class:`LAllianceParams` (``*_periods``: announcements)."""
 
 
 @declares(LALLIANCE_PARAMETERS)

@@ -12,12 +12,12 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping, Set
 
-from d2caf.allocation.base import AllocationView, Teammate, needs_doing
+from d2caf.allocation.base import HELD_STATES, AllocationView, Teammate, needs_doing
 from d2caf.allocation.planning import PlanVehicle, plan_routes
 from d2caf.errors import UsageError
 from d2caf.tasks import Task, TaskId
 
-__all__ = ["OwnRoute", "PlannedDue", "SquadPlan", "fast_delays"]
+__all__ = ["OwnRoute", "PlannedDue", "SquadPlan", "fast_delays", "heard_on_tasks"]
 
 OwnRoute = tuple[list[TaskId], dict[TaskId, float]]
 """This vehicle's planned tasks in order, and per planned task when its member should be done."""
@@ -39,10 +39,13 @@ class SquadPlan:
         availability: Mapping[int, float],
         committed: Set[TaskId],
         starts: Mapping[int, tuple[float, float]],
+        *,
+        include_running: bool = False,
     ) -> OwnRoute:
-        """The plan over the tasks that need doing but ``committed`` ones, with every ``live``
-        teammate free after ``availability[k]`` s at ``starts[k]`` (else where it is); ``view``
-        must carry an ``estimate`` and the ``own_position``."""
+        """The plan over the tasks that need doing but ``committed`` ones (and the own running
+        task unless ``include_running``), with every ``live`` teammate free after
+        ``availability[k]`` s at ``starts[k]`` (else where it is); ``view`` must carry an
+        ``estimate`` and the ``own_position``."""
         estimate, position = view.estimate, view.own_position
         if estimate is None or position is None:
             raise UsageError("a squad plan needs the view's estimate and own_position")
@@ -50,7 +53,9 @@ class SquadPlan:
         planned = [
             t
             for t in tasks.values()
-            if needs_doing(t) and t.id not in committed and t.id != view.running_task
+            if needs_doing(t)
+            and t.id not in committed
+            and (include_running or t.id != view.running_task)
         ]
         if not planned:
             return [], {}
@@ -89,6 +94,52 @@ class SquadPlan:
         waits = {planned[j].id: end_s for j, end_s in plan.end_s.items()}
         self._cache = (key, now, (route, waits))
         return route, waits
+
+    def first_route(
+        self, view: AllocationView, tasks: Mapping[TaskId, Task], live: list[Teammate]
+    ) -> list[TaskId] | None:
+        """The own route when every member's first task is planned afresh: every task that
+        needs doing, the own running one and those teammates are on included, every ``live``
+        member free where it is now (None: no estimate or own position in the view)."""
+        if view.estimate is None or view.own_position is None or not live:
+            return None
+        free = {m.vehicle_id: 0.0 for m in live}
+        route, _ = self.own_route(view, tasks, live, free, set(), {}, include_running=True)
+        return route
+
+
+def heard_on_tasks(
+    view: AllocationView, tasks: Mapping[TaskId, Task]
+) -> dict[int, dict[TaskId, float]]:
+    """Per teammate k, the tasks it is heard on and when last: the task of its last Status
+    and those it holds by a claim no later Status of it contradicts, each at the last time k
+    was heard (nothing heard of it since says it let go); a task released or taken by
+    another after k's Status is not one k is on."""
+    mates = {m.vehicle_id: m for m in view.teammates}
+    heard_by: dict[int, dict[TaskId, float]] = {}
+    for mate in view.teammates:
+        current = tasks.get(mate.current_task) if mate.current_task is not None else None
+        if current is None:
+            continue
+        when = mate.status_s if mate.status_s is not None else mate.last_heard_s
+        holds = current.state in HELD_STATES and current.vehicle == mate.vehicle_id
+        if not holds and current.updated_s > when:
+            continue  # let go (or taken by another) since that Status: newer news
+        # k's last word on what it does is this task and nothing says it let go: anything
+        # heard of k since (a repeated claim, a Status whose task was lost) is hearing k on it
+        heard_by.setdefault(mate.vehicle_id, {})[current.id] = mate.last_heard_s
+    for task in tasks.values():
+        k = task.vehicle
+        if task.state not in HELD_STATES or k is None or k == view.vehicle_id:
+            continue
+        # its claim is hearing k on it, unless a later Status of k says otherwise
+        holder = mates.get(k)
+        status_s = holder.status_s if holder is not None else None
+        heard = heard_by.setdefault(k, {})
+        if task.id in heard or status_s is None or task.updated_s >= status_s:
+            last_s = max(task.updated_s, holder.last_heard_s if holder else -math.inf)
+            heard[task.id] = max(heard.get(task.id, -math.inf), last_s)
+    return heard_by
 
 
 class PlannedDue:

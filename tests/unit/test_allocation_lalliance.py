@@ -255,27 +255,64 @@ def test_windows_scale_with_the_announcement_period() -> None:
                 period_s=period,
             )
         )
-        # heard since (other messages), but its last Status on the task is 400 s old
+        # not heard at all since its Status on the task 330 s ago (still live: within 6 P)
         allocator.decide(
             view(
-                400.0,
+                330.0,
                 [task],
                 {0: 400.0},
-                [mate(heard_s=400.0, on=task, status_s=0.0)],
+                [mate(heard_s=0.0, on=task)],
                 {(2, 0): 10_000.0},
                 period_s=period,
             )
         )
         modes.append(last_rate(allocator, task)[1])
-    # heard on it 400 s ago: beyond tau = 5 x 60 s, within 5 x 120 s
+    # heard on it 330 s ago: beyond tau = 5 x 60 s, within 5 x 120 s
     assert modes == ["fast", "slow(k=2)"]
+
+
+def test_anything_heard_of_a_teammate_since_its_status_on_a_task_is_hearing_it_on_it() -> None:
+    (task,) = make_tasks((100.0, 0.0))
+    allocator = parker()
+    allocator.decide(
+        view(0.0, [task], {0: 400.0}, [mate(heard_s=0.0, on=task)], {(2, 0): 10_000.0})
+    )
+    # its Status on the task is 400 s old (beyond tau), but it was heard since (a repeated
+    # claim, a Status of it lost): nothing says it let go, so it is still on it
+    allocator.decide(
+        view(
+            400.0,
+            [task],
+            {0: 400.0},
+            [mate(heard_s=400.0, on=task, status_s=0.0)],
+            {(2, 0): 10_000.0},
+        )
+    )
+    assert last_rate(allocator, task)[1] == "slow(k=2)"
+
+
+def test_a_task_let_go_after_the_teammates_status_is_not_one_it_is_on() -> None:
+    (task,) = make_tasks((100.0, 0.0))
+    theirs = TaskManager(MCM_TASKS, 2)
+    theirs.merge_task(MCM_TASKS.to_message(task), source=0, now_s=0.0)
+    theirs.claim(task.id, now_s=10.0)
+    theirs.start(task.id, now_s=10.0)
+    abandoned = theirs.abandon(task.id, now_s=70.0).task  # after its Status of 60 s
+    allocator = parker()
+    allocator.decide(
+        view(75.0, [abandoned], {0: 400.0}, [mate(heard_s=72.0, on=task, status_s=60.0)])
+    )
+    assert last_rate(allocator, abandoned)[1] == "fast"
 
 
 def test_alone_it_degenerates_to_solo_and_rejoins() -> None:
     near, far = make_tasks((100.0, 0.0), (900.0, 0.0))
     allocator = LAllianceAllocator()
-    # nobody heard since the start: solo once the alone window (6 P) has passed
-    assert allocator.decide(view(0.0, [near, far], {0: 100.0, 1: 900.0})) == []
+    # nobody heard yet at the start: the first task at once, the one solo would take
+    first = allocator.decide(view(0.0, [near, far], {0: 100.0, 1: 900.0}))
+    assert [(d.kind, d.task_id) for d in first] == [(DecisionKind.START, near.id)]
+    assert "solo" in first[0].reason and not allocator.solo_mode
+    # still nobody heard: solo once the alone window (6 P) has passed
     solo = allocator.decide(view(361.0, [near, far], {0: 100.0, 1: 900.0}))
     assert solo[0].kind is DecisionKind.START and solo[0].task_id == near.id
     assert allocator.solo_mode
