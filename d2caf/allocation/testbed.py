@@ -74,6 +74,10 @@ _OPERATOR = 0
 _STATUS_KEY = "d2caf.Status"
 _REACQUIRE_ONLY = frozenset({"reacquire"})
 _BOTH = frozenset({"reacquire", "identify"})
+_REPEATS = 4
+"""How many announcements repeat a completion (at 50 % loss a receiver misses one sent once
+and repeated four times 3 % of the time); the running task's claim is repeated twice."""
+_CLAIM_REPEATS = 2
 
 
 @dataclass(frozen=True)
@@ -185,6 +189,8 @@ class _Agent:
     work_left_s: float = 0.0
     predicted_s: float = 0.0
     recent: deque[TaskId] = field(default_factory=lambda: deque(maxlen=2))
+    repeats: dict[TaskId, int] = field(default_factory=dict)
+    answers: list[TaskId] = field(default_factory=list)
     seen_held: dict[tuple[int, TaskId], tuple[float, float]] = field(default_factory=dict)
 
 
@@ -319,6 +325,7 @@ class _Testbed:
                 change = agent.tasks.merge(key, message, source=source, now_s=now)
                 if change is not None:
                     _learn(agent, change, now, self.estimator)
+                _note_stale(agent, message)
 
     def _work(self) -> None:
         """Physics and completion: each running vehicle moves and works for one step."""
@@ -342,16 +349,32 @@ class _Testbed:
                     self.done_at[task_id], self.done_by[task_id] = now, me
 
     def _announce(self) -> None:
+        """Every period a Status and, in the same 32-byte frame, at most one TaskUpdate (two
+        would not fit): an answer to a teammate behind on a task this vehicle did, else of
+        the tasks it just finished and the one it runs the one repeated least (see
+        :func:`_repeats`)."""
         for agent in self.agents.values():
             if self.now < agent.next_status_s:
                 continue
             agent.next_status_s += self.period_s
             self._send(agent, _STATUS_KEY, _status(agent))
-            for announced in [agent.running, *agent.recent]:
-                if announced is not None:
-                    update = agent.tasks.update_message(announced)
-                    if update is not None:
-                        self._send(agent, TASK_UPDATE_KEY, update)
+            if agent.answers:  # a teammate is behind on a task this vehicle did: say so
+                update = agent.tasks.update_message(agent.answers.pop(0))
+                if update is not None:
+                    self._send(agent, TASK_UPDATE_KEY, update)
+                    continue
+            candidates = [j for j in [*agent.recent, agent.running] if j is not None]
+            for j in list(agent.repeats):
+                if j not in candidates:
+                    del agent.repeats[j]
+            due = [j for j in candidates if agent.repeats.get(j, 0) < _repeats(agent, j)]
+            if not due:
+                continue
+            chosen = min(due, key=lambda j: (agent.repeats.get(j, 0), j == agent.running))
+            agent.repeats[chosen] = agent.repeats.get(chosen, 0) + 1
+            update = agent.tasks.update_message(chosen)
+            if update is not None:
+                self._send(agent, TASK_UPDATE_KEY, update)
 
     def _decide(self) -> None:
         now = self.now
@@ -477,6 +500,27 @@ def _learn(
             now_s - first_s,
             predicted_s=predicted if math.isfinite(predicted) else None,
         )
+
+
+def _note_stale(agent: _Agent, message: Mapping[str, Any]) -> None:
+    """A teammate's update of a task this vehicle did, saying it is not done (it missed the
+    completion, and may be doing it again): the completion goes out again at the next
+    announcement (as anti-entropy does on the link)."""
+    try:
+        task_id = TaskId.from_message(message["task_id"])
+    except (KeyError, TypeError, ValueError):
+        return
+    task = agent.tasks.get(task_id)
+    if task is None or task.state is not TaskState.DONE or task.vehicle != agent.spec.vehicle_id:
+        return
+    if message.get("state") != TaskState.DONE.value and task_id not in agent.answers:
+        agent.answers.append(task_id)
+
+
+def _repeats(agent: _Agent, task_id: TaskId) -> int:
+    """How often a task's update is repeated: a completion ``_REPEATS`` times, the running
+    task's claim ``_CLAIM_REPEATS`` (its holder's Status says it is on it every period)."""
+    return _CLAIM_REPEATS if task_id == agent.running else _REPEATS
 
 
 def _advance(agent: _Agent, step_s: float, task: Task | None) -> None:
