@@ -488,12 +488,18 @@ def _learn(
     key = (holder, task.id)
     if task.state in HELD_STATES and key not in agent.seen_held:
         mate = agent.collaborators.get(holder)
-        predicted = math.nan
-        if mate is not None and mate.east_m is not None and mate.north_m is not None:
-            predicted = estimator(holder, mate.east_m, mate.north_m, task).duration_s
+        # what the holder announced it needs (its claim's remaining_s), else a guess from
+        # where it last said it was; neither: nothing to learn from (a bare duration would
+        # carry this task's transit over to the next)
+        predicted = task.remaining_s if task.remaining_s is not None else math.nan
+        known = mate is not None and mate.east_m is not None and mate.north_m is not None
+        if math.isnan(predicted) and known and mate is not None:
+            predicted = estimator(holder, mate.east_m or 0.0, mate.north_m or 0.0, task).duration_s
         agent.seen_held[key] = (now_s, predicted)
     elif task.state is TaskState.DONE and key in agent.seen_held:
         first_s, predicted = agent.seen_held.pop(key)
+        if not math.isfinite(predicted):
+            return
         agent.allocator.observe_outcome(
             holder,
             task.task_type,
