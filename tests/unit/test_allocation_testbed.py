@@ -6,11 +6,14 @@ import random
 from collections.abc import Callable, Mapping, Sequence
 
 import pytest
+from hypothesis import Phase, example, given, settings
+from hypothesis import strategies as st
 
 from d2caf.allocation.auction import AuctionAllocator, auction_allocator
 from d2caf.allocation.base import Allocator
 from d2caf.allocation.lalliance import LAllianceAllocator
 from d2caf.allocation.oracle import OracleAllocator, solve_makespan
+from d2caf.allocation.problems import mcm_problem
 from d2caf.allocation.solo import SoloScheduler
 from d2caf.allocation.testbed import (
     MESSAGE_BITS,
@@ -150,3 +153,39 @@ def test_link_bytes_count_frames_around_the_messages() -> None:
     )
     assert tagged.frames_sent >= result.frames_sent
     assert tagged.link_bytes_sent >= result.link_bytes_sent + 4 * result.frames_sent
+
+
+@pytest.mark.parametrize("loss", [0.0, 0.5])
+def test_the_link_carries_at_most_30_bytes_per_vehicle_per_minute(loss: float) -> None:
+    # issue 18's goal: a Status and at most one TaskUpdate per announcement, one frame
+    for seed in (70_001, 70_002, 70_003):
+        vehicles, tasks = mcm_problem(seed, vehicles=4, tasks=10)
+        result = run_testbed(vehicles, tasks, lambda v: LAllianceAllocator(), loss=loss, seed=seed)
+        assert result.completed == result.total
+        assert result.link_bytes_per_vehicle_per_min <= 30.0
+
+
+@pytest.mark.xfail(
+    strict=True,
+    raises=AssertionError,
+    reason="not met yet (issue 18): on small instances at no loss the squad plan's first "
+    "tasks can be slower than every vehicle's greedy solo choice (mcm_problem(60014, 3, 6): "
+    "1245 s against 985 s; about 1 instance in 12 of 2-3 vehicles x 4-6 tasks, most by one step)",
+)
+@example(seed=60_014, vehicles=3, tasks=6)
+@settings(max_examples=10, phases=[Phase.explicit, Phase.generate])
+@given(
+    seed=st.integers(min_value=60_000, max_value=69_999),
+    vehicles=st.integers(min_value=2, max_value=3),
+    tasks=st.integers(min_value=3, max_value=6),
+)
+def test_the_squad_is_never_slower_than_its_vehicles_each_working_solo(
+    seed: int, vehicles: int, tasks: int
+) -> None:
+    # the baseline is the benchmark's `solo` contender: the same vehicles, each running the
+    # solo scheduler (greedy, nearest feasible first, leaving alone what a teammate holds)
+    fleet, points = mcm_problem(seed, vehicles=vehicles, tasks=tasks)
+    squad = run_testbed(fleet, points, lambda v: LAllianceAllocator(), seed=seed)
+    solo = run_testbed(fleet, points, lambda v: SoloScheduler(), seed=seed)
+    assert squad.makespan_s is not None and solo.makespan_s is not None
+    assert squad.makespan_s <= solo.makespan_s
