@@ -42,6 +42,7 @@ from d2caf.allocation.base import (
     teammates_from,
 )
 from d2caf.allocation.oracle import OracleTask, OracleVehicle
+from d2caf.allocation.testbed_announce import Announcer
 from d2caf.allocation.testbed_medium import MESSAGE_BITS, TestbedMedium
 from d2caf.collaborators import CollaboratorManager
 from d2caf.errors import UsageError
@@ -74,10 +75,6 @@ _OPERATOR = 0
 _STATUS_KEY = "d2caf.Status"
 _REACQUIRE_ONLY = frozenset({"reacquire"})
 _BOTH = frozenset({"reacquire", "identify"})
-_REPEATS = 4
-"""How many announcements repeat a completion (at 50 % loss a receiver misses one sent once
-and repeated four times 3 % of the time); the running task's claim is repeated twice."""
-_CLAIM_REPEATS = 2
 
 
 @dataclass(frozen=True)
@@ -189,8 +186,7 @@ class _Agent:
     work_left_s: float = 0.0
     predicted_s: float = 0.0
     recent: deque[TaskId] = field(default_factory=lambda: deque(maxlen=2))
-    repeats: dict[TaskId, int] = field(default_factory=dict)
-    answers: list[TaskId] = field(default_factory=list)
+    announcer: Announcer = field(default_factory=lambda: Announcer(0))
     seen_held: dict[tuple[int, TaskId], tuple[float, float]] = field(default_factory=dict)
 
 
@@ -296,6 +292,7 @@ class _Testbed:
             spec.east_m,
             spec.north_m,
             next_status_s=rng.uniform(0.0, period),
+            announcer=Announcer(spec.vehicle_id),
         )
 
     def run(self, max_time_s: float) -> TestbedResult:
@@ -321,11 +318,13 @@ class _Testbed:
         for source, receiver, key, message in self.medium.due(now):
             agent = self.agents[receiver]
             agent.collaborators.heard(source, key, message, now)
-            if key != _STATUS_KEY:
+            if key == _STATUS_KEY:
+                agent.announcer.heard_status(agent.running, message)
+            else:
                 change = agent.tasks.merge(key, message, source=source, now_s=now)
                 if change is not None:
                     _learn(agent, change, now, self.estimator)
-                _note_stale(agent, message)
+                agent.announcer.heard_update(agent.tasks, message)
 
     def _work(self) -> None:
         """Physics and completion: each running vehicle moves and works for one step."""
@@ -349,30 +348,15 @@ class _Testbed:
                     self.done_at[task_id], self.done_by[task_id] = now, me
 
     def _announce(self) -> None:
-        """Every period a Status and, in the same 32-byte frame, at most one TaskUpdate (two
-        would not fit): an answer to a teammate behind on a task this vehicle did, else of
-        the tasks it just finished and the one it runs the one repeated least (see
-        :func:`_repeats`)."""
+        """Every period a Status and, in the same frame, at most one TaskUpdate
+        (:class:`~d2caf.allocation.testbed_announce.Announcer`)."""
         for agent in self.agents.values():
             if self.now < agent.next_status_s:
                 continue
             agent.next_status_s += self.period_s
             self._send(agent, _STATUS_KEY, _status(agent))
-            if agent.answers:  # a teammate is behind on a task this vehicle did: say so
-                update = agent.tasks.update_message(agent.answers.pop(0))
-                if update is not None:
-                    self._send(agent, TASK_UPDATE_KEY, update)
-                    continue
-            candidates = [j for j in [*agent.recent, agent.running] if j is not None]
-            for j in list(agent.repeats):
-                if j not in candidates:
-                    del agent.repeats[j]
-            due = [j for j in candidates if agent.repeats.get(j, 0) < _repeats(agent, j)]
-            if not due:
-                continue
-            chosen = min(due, key=lambda j: (agent.repeats.get(j, 0), j == agent.running))
-            agent.repeats[chosen] = agent.repeats.get(chosen, 0) + 1
-            update = agent.tasks.update_message(chosen)
+            chosen = agent.announcer.choose(agent.recent, agent.running)
+            update = agent.tasks.update_message(chosen) if chosen is not None else None
             if update is not None:
                 self._send(agent, TASK_UPDATE_KEY, update)
 
@@ -506,27 +490,6 @@ def _learn(
             now_s - first_s,
             predicted_s=predicted if math.isfinite(predicted) else None,
         )
-
-
-def _note_stale(agent: _Agent, message: Mapping[str, Any]) -> None:
-    """A teammate's update of a task this vehicle did, saying it is not done (it missed the
-    completion, and may be doing it again): the completion goes out again at the next
-    announcement (as anti-entropy does on the link)."""
-    try:
-        task_id = TaskId.from_message(message["task_id"])
-    except (KeyError, TypeError, ValueError):
-        return
-    task = agent.tasks.get(task_id)
-    if task is None or task.state is not TaskState.DONE or task.vehicle != agent.spec.vehicle_id:
-        return
-    if message.get("state") != TaskState.DONE.value and task_id not in agent.answers:
-        agent.answers.append(task_id)
-
-
-def _repeats(agent: _Agent, task_id: TaskId) -> int:
-    """How often a task's update is repeated: a completion ``_REPEATS`` times, the running
-    task's claim ``_CLAIM_REPEATS`` (its holder's Status says it is on it every period)."""
-    return _CLAIM_REPEATS if task_id == agent.running else _REPEATS
 
 
 def _advance(agent: _Agent, step_s: float, task: Task | None) -> None:
