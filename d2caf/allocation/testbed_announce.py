@@ -18,10 +18,11 @@ from d2caf.tasks import TaskId, TaskManager, TaskState
 
 __all__ = ["CLAIM_REPEATS", "COMPLETION_REPEATS", "Announcer"]
 
-COMPLETION_REPEATS = 4
-"""At 50 % loss a receiver misses a completion sent once and repeated four times 3 % of the
-time (and is answered if it then acts on the task)."""
-CLAIM_REPEATS = 2
+COMPLETION_REPEATS = 8
+"""At 50 % loss a receiver misses a completion sent once and repeated eight times 0.2 % of
+the time (and is answered if it then acts on the task); a missed completion costs more than a
+missed claim, which the holder's Status stands in for."""
+CLAIM_REPEATS = 1
 
 
 def _task_id(message: Mapping[str, Any]) -> TaskId | None:
