@@ -43,6 +43,7 @@ from d2caf.allocation.base import (
 )
 from d2caf.allocation.channel import collect, deliver
 from d2caf.allocation.oracle import OracleTask, OracleVehicle
+from d2caf.allocation.testbed_announce import Announcer
 from d2caf.allocation.testbed_medium import MESSAGE_BITS, TestbedMedium
 from d2caf.collaborators import CollaboratorManager
 from d2caf.errors import UsageError
@@ -186,6 +187,7 @@ class _Agent:
     work_left_s: float = 0.0
     predicted_s: float = 0.0
     recent: deque[TaskId] = field(default_factory=lambda: deque(maxlen=2))
+    announcer: Announcer = field(default_factory=lambda: Announcer(0))
     seen_held: dict[tuple[int, TaskId], tuple[float, float]] = field(default_factory=dict)
 
 
@@ -291,6 +293,7 @@ class _Testbed:
             spec.east_m,
             spec.north_m,
             next_status_s=rng.uniform(0.0, period),
+            announcer=Announcer(spec.vehicle_id),
         )
 
     def run(self, max_time_s: float) -> TestbedResult:
@@ -318,10 +321,13 @@ class _Testbed:
             agent.collaborators.heard(source, key, message, now)
             if deliver([agent.allocator], source, key, message, now):
                 continue
-            if key != _STATUS_KEY:
+            if key == _STATUS_KEY:
+                agent.announcer.heard_status(agent.running, message)
+            else:
                 change = agent.tasks.merge(key, message, source=source, now_s=now)
                 if change is not None:
                     _learn(agent, change, now, self.estimator)
+                agent.announcer.heard_update(agent.tasks, message)
 
     def _work(self) -> None:
         """Physics and completion: each running vehicle moves and works for one step."""
@@ -345,16 +351,17 @@ class _Testbed:
                     self.done_at[task_id], self.done_by[task_id] = now, me
 
     def _announce(self) -> None:
+        """Every period a Status and, in the same frame, at most one TaskUpdate
+        (:class:`~d2caf.allocation.testbed_announce.Announcer`)."""
         for agent in self.agents.values():
             if self.now < agent.next_status_s:
                 continue
             agent.next_status_s += self.period_s
             self._send(agent, _STATUS_KEY, _status(agent))
-            for announced in [agent.running, *agent.recent]:
-                if announced is not None:
-                    update = agent.tasks.update_message(announced)
-                    if update is not None:
-                        self._send(agent, TASK_UPDATE_KEY, update)
+            chosen = agent.announcer.choose(agent.recent, agent.running)
+            update = agent.tasks.update_message(chosen) if chosen is not None else None
+            if update is not None:
+                self._send(agent, TASK_UPDATE_KEY, update)
 
     def _decide(self) -> None:
         now = self.now
@@ -472,12 +479,18 @@ def _learn(
     key = (holder, task.id)
     if task.state in HELD_STATES and key not in agent.seen_held:
         mate = agent.collaborators.get(holder)
-        predicted = math.nan
-        if mate is not None and mate.east_m is not None and mate.north_m is not None:
-            predicted = estimator(holder, mate.east_m, mate.north_m, task).duration_s
+        # what the holder announced it needs (its claim's remaining_s), else a guess from
+        # where it last said it was; neither: nothing to learn from (a bare duration would
+        # carry this task's transit over to the next)
+        predicted = task.remaining_s if task.remaining_s is not None else math.nan
+        known = mate is not None and mate.east_m is not None and mate.north_m is not None
+        if math.isnan(predicted) and known and mate is not None:
+            predicted = estimator(holder, mate.east_m or 0.0, mate.north_m or 0.0, task).duration_s
         agent.seen_held[key] = (now_s, predicted)
     elif task.state is TaskState.DONE and key in agent.seen_held:
         first_s, predicted = agent.seen_held.pop(key)
+        if not math.isfinite(predicted):
+            return
         agent.allocator.observe_outcome(
             holder,
             task.task_type,
