@@ -5,8 +5,13 @@
 # join the clearance as its children (d2caf_sitl.clearance, docs/decomposition-and-waterspace.md).
 # The vehicles are the default scenario's, with a second survey vehicle, and the MAVLink and CAN
 # reacquisition vehicles can neutralize (a neutralized mine leaves the world).
-# No-go zones and the waterspace of this scenario: to come with waterspace management (its own
-# section here, e.g. no_go_zones: [...]).
+# Waterspace management is off here: with it on (the section below, docs/waterspace.md) every
+# seed of 1..10 completes with no intrusion and no no-go violation, but the reservations put 8 of
+# the 10 over the link's 30 bytes per instance per minute (29.4 to 31.2). To try it:
+#   waterspace:
+#     enabled: true
+#     depth_by_role: {survey: 20, reacquire: 10}
+#     no_go: [{name: cable, east_min_m: -20, north_min_m: -100, east_max_m: 20, north_max_m: -15}]
 name: clearance
 seed: 1
 duration_s: 28800          # 8 h
