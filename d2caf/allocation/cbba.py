@@ -18,7 +18,8 @@ IEEE Transactions on Robotics 25(4), 2009. Each member alternates two phases:
 
 A member starts the first task of its path once it has held it for ``settle_periods`` (its
 teammates have heard its bid), and then claims it with the usual ``TaskUpdate``: a held task
-leaves the auction, and the TaskManager's merge order settles two claims made at once.
+leaves the auction, and the TaskManager's merge order settles two claims made at once. So does a
+task a live teammate's Status says it runs, whatever the bundles said: the claim may be lost.
 
 **On the link** (``d2caf.CbbaBundle``, ``d2caf.CbbaWinners``): a member sends its own bundle
 (up to three bids, each a task id and a done time quantised to 8 s: at most 11 bytes) when it
@@ -351,9 +352,20 @@ class CbbaAllocator(Allocator):
         me = view.vehicle_id
         biddable: dict[TaskId, Task] = {}
         out_of_auction: set[TaskId] = set()
+        # a live teammate's Status saying it runs a task is a claim too: its TaskUpdate (sent
+        # once) may be lost, and a bundle no longer lists the task its sender started
+        running_elsewhere = {
+            mate.current_task
+            for mate in view.teammates
+            if mate.current_task is not None and mate.vehicle_id in live
+        }
         for task in view.tasks:
             held = task.state in HELD_STATES and task.vehicle is not None
-            if not needs_doing(task) or (held and (task.vehicle in live or task.vehicle == me)):
+            if (
+                not needs_doing(task)
+                or (held and (task.vehicle in live or task.vehicle == me))
+                or task.id in running_elsewhere
+            ):
                 out_of_auction.add(task.id)
                 continue
             prediction = view.own_predictions.get(task.id)

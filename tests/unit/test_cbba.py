@@ -16,6 +16,7 @@ from d2caf.allocation.base import (
     Allocator,
     AllocatorMessage,
     DecisionKind,
+    Teammate,
     plans_estimator,
 )
 from d2caf.allocation.cbba import (
@@ -160,6 +161,49 @@ def test_it_starts_the_first_task_of_its_path_once_settled() -> None:
     [decision] = allocator.decide(view_for(1, (0.0, 0.0), tasks, 31.0, {1: 1.5}))
     assert decision.kind is DecisionKind.START and decision.task_id == tasks[0].id
     assert allocator.path == [tasks[1].id]
+
+
+def _on_task(vehicle_id: int, task_id: TaskId, heard_s: float, *, alive: bool) -> Teammate:
+    """A teammate whose last Status, heard at ``heard_s``, says it runs ``task_id``."""
+    return Teammate(
+        vehicle_id=vehicle_id,
+        east_m=0.0,
+        north_m=0.0,
+        capabilities=BOTH,
+        energy_pct=None,
+        current_task=task_id,
+        progress_pct=10.0,
+        last_heard_s=heard_s,
+        alive=alive,
+        status_s=heard_s,
+    )
+
+
+def test_a_task_a_live_teammates_status_shows_running_is_dropped_and_not_bid_on() -> None:
+    # the claim of vehicle 2 was lost (the task is open here); only its Status says it runs it
+    near, far = make_tasks([(100.0, 0.0), (500.0, 0.0)])
+    allocator = CbbaAllocator(warmup_periods=100)
+    allocator.decide(view_for(1, (0.0, 0.0), [near, far], 0.0, {1: 1.5}))
+    assert allocator.bundle == [near.id, far.id]
+    view = view_for(1, (0.0, 0.0), [near, far], 30.0, {1: 1.5, 2: 1.5})
+    on_near = AllocationView(
+        **{**view.__dict__, "teammates": [_on_task(2, near.id, 25.0, alive=True)]}
+    )
+    for now_s in (30.0, 90.0):
+        assert allocator.decide(AllocationView(**{**on_near.__dict__, "now_s": now_s})) == []
+        assert allocator.bundle == [far.id] and allocator.path == [far.id]
+        assert near.id not in allocator.beliefs
+    # it starts what is left to it, never the teammate's task
+    starter = CbbaAllocator(settle_periods=0.0)
+    [decision] = starter.decide(on_near)
+    assert decision.kind is DecisionKind.START and decision.task_id == far.id
+    # a teammate gone silent no longer keeps the task from the auction
+    gone = AllocationView(
+        **{**view.__dict__, "now_s": 2000.0, "teammates": [_on_task(2, near.id, 25.0, alive=False)]}
+    )
+    late = CbbaAllocator(warmup_periods=100)
+    late.decide(gone)
+    assert near.id in late.bundle
 
 
 # -- messages -------------------------------------------------------------------------------------
