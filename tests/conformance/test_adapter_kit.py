@@ -176,7 +176,7 @@ BROKEN = [
         InventsTaskTypes,
         "capabilities",
         r"expected types of the MCM task dictionary \['survey', 'reacquire', 'identify', "
-        r"'neutralize'\], saw unknown \['sweep'\]",
+        r"'neutralize', 'clearance'\], saw unknown \['sweep'\]",
         id="invents-task-types",
     ),
     pytest.param(

@@ -283,12 +283,17 @@ def test_d2caf_squad_completes_a_mission_with_the_fault_plans_of_the_scenario_an
     assert processes["count"] == 8 and not processes["dead"] and processes["restarts"] == {}
 
 
+_SIMULATOR_MAY_LEAVE_OUT = ("waterspace",)
+
+
 def _schema_differences(sim: Any, squad: Any, path: str = "") -> list[str]:
     """Where the two reports differ in keys or types (recursively), each as ``path: what``;
     the fields only one path can know must be ``None`` in the other one and only there."""
     if path in ONLY_IN_SIMULATOR or path in ONLY_IN_PROCESSES:
         knows, blind = (sim, squad) if path in ONLY_IN_SIMULATOR else (squad, sim)
-        return [] if blind is None and knows is not None else [f"{path}: {sim!r} / {squad!r}"]
+        # the simulator may have nothing to say either (waterspace: a scenario without its section)
+        known = knows is not None or path in _SIMULATOR_MAY_LEAVE_OUT
+        return [] if blind is None and known else [f"{path}: {sim!r} / {squad!r}"]
     if isinstance(sim, dict) and isinstance(squad, dict):
         out = [f"{path}.{k}: in one report only" for k in sorted(set(sim) ^ set(squad))]
         for key in sorted(set(sim) & set(squad)):
