@@ -33,7 +33,7 @@ from d2caf.allocation.base import (
     needs_doing,
 )
 from d2caf.allocation.planning import PlanVehicle, plan_routes
-from d2caf.allocation.solo import lost_claim
+from d2caf.allocation.solo import keep_or_leave
 from d2caf.errors import ConfigError
 from d2caf.parameters import Parameter, Parameters, declares
 from d2caf.tasks import Task, TaskId
@@ -105,21 +105,15 @@ class AuctionAllocator(Allocator):
     def _keep_or_leave(self, view: AllocationView, running: TaskId) -> Decision:
         """The running task: yield it if the claim is lost, give it up if it runs far past the
         bid, else keep it."""
-        now = view.now_s
-        why = lost_claim(view.task(running), view.vehicle_id)
-        if why:
-            return self._log(now, Decision(DecisionKind.YIELD, running, why))
-        started = view.own_progress.started_s
-        active_s = 0.0 if started is None else now - started
-        bid = self._bid.get(running)
-        if bid is None:
-            prediction = view.own_predictions.get(running)
-            bid = active_s + (prediction.duration_s if prediction is not None else math.inf)
-            self._bid[running] = bid
-        if active_s > self.give_up_factor * bid:
-            reason = f"active {active_s:.0f} s > {self.give_up_factor:g} x bid {bid:.0f} s"
-            return self._log(now, Decision(DecisionKind.GIVE_UP, running, reason))
-        return Decision(DecisionKind.KEEP, running, f"won at bid {bid:.0f} s", bid - active_s)
+        decision = keep_or_leave(
+            view,
+            running,
+            self._bid,
+            give_up_factor=self.give_up_factor,
+            noun="bid ",
+            kept="won at bid {expected:.0f} s",
+        )
+        return decision if decision.kind is DecisionKind.KEEP else self._log(view.now_s, decision)
 
 
 def _commitments(

@@ -45,6 +45,7 @@ __all__ = [
     "DecisionKind",
     "Estimator",
     "Teammate",
+    "mate_model",
     "needs_doing",
     "plans_estimator",
     "prepare",
@@ -151,6 +152,27 @@ def plans_estimator(
     return estimate
 
 
+def mate_model(
+    mate: Teammate,
+    models: Mapping[int, PerformanceModel] | None,
+    battery_wh: float | None,
+    min_speed_mps: float,
+    default_speed_mps: float,
+) -> tuple[PerformanceModel, float | None]:
+    """A teammate's performance model and the energy it has left (Wh, None if unknown), as
+    :func:`teammate_predictions` costs it."""
+    model = (models or {}).get(mate.vehicle_id)
+    if model is None:
+        speed = mate.speed_mps
+        if speed is None or speed < min_speed_mps:
+            speed = default_speed_mps
+        model = PerformanceModel(cruise_speed_mps=speed)
+    energy_left = None
+    if battery_wh is not None and mate.energy_pct is not None:
+        energy_left = mate.energy_pct / 100.0 * battery_wh
+    return model, energy_left
+
+
 def teammate_predictions(
     teammates: Iterable[Teammate],
     tasks: Iterable[Task],
@@ -170,15 +192,7 @@ def teammate_predictions(
     out: dict[tuple[int, TaskId], Prediction] = {}
     task_list = [t for t in tasks if not t.pending and not t.state.terminal]
     for mate in teammates:
-        model = (models or {}).get(mate.vehicle_id)
-        if model is None:
-            speed = mate.speed_mps
-            if speed is None or speed < min_speed_mps:
-                speed = default_speed_mps
-            model = PerformanceModel(cruise_speed_mps=speed)
-        energy_left = None
-        if battery_wh is not None and mate.energy_pct is not None:
-            energy_left = mate.energy_pct / 100.0 * battery_wh
+        model, energy_left = mate_model(mate, models, battery_wh, min_speed_mps, default_speed_mps)
         for task in task_list:
             if task.task_type not in mate.capabilities:
                 continue

@@ -50,7 +50,7 @@ from d2caf.allocation.base import (
     needs_doing,
 )
 from d2caf.allocation.cbba_consensus import NO_BID, TICK_S, Bid, apply, outbids, resolve
-from d2caf.allocation.solo import lost_claim
+from d2caf.allocation.solo import keep_or_leave
 from d2caf.errors import ConfigError, D2cafError, DecodeError
 from d2caf.parameters import Parameter, Parameters, declares
 from d2caf.tasks import Task, TaskId
@@ -386,21 +386,15 @@ class CbbaAllocator(Allocator):
         return biddable
 
     def _keep_or_leave(self, view: AllocationView, running: TaskId) -> Decision:
-        now = view.now_s
-        why = lost_claim(view.task(running), view.vehicle_id)
-        if why:
-            return self._log(now, Decision(DecisionKind.YIELD, running, why))
-        started = view.own_progress.started_s
-        active_s = 0.0 if started is None else now - started
-        predicted = self._predicted.get(running)
-        if predicted is None:
-            own = view.own_predictions.get(running)
-            predicted = active_s + (own.duration_s if own is not None else math.inf)
-            self._predicted[running] = predicted
-        if active_s > self.give_up_factor * predicted:
-            reason = f"active {active_s:.0f} s > {self.give_up_factor:g} x {predicted:.0f} s"
-            return self._log(now, Decision(DecisionKind.GIVE_UP, running, reason))
-        return Decision(DecisionKind.KEEP, running, "cbba: on it", predicted - active_s)
+        decision = keep_or_leave(
+            view,
+            running,
+            self._predicted,
+            give_up_factor=self.give_up_factor,
+            noun="",
+            kept="cbba: on it",
+        )
+        return decision if decision.kind is DecisionKind.KEEP else self._log(view.now_s, decision)
 
     # -- phase 1 --------------------------------------------------------------------------------------
     def _build(

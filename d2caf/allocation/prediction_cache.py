@@ -17,7 +17,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 from d2caf.adapter import Prediction
-from d2caf.allocation.base import DEFAULT_PLAN, Estimator, Teammate, plans_estimator
+from d2caf.allocation.base import DEFAULT_PLAN, Estimator, Teammate, mate_model, plans_estimator
 from d2caf.errors import UsageError
 from d2caf.plans import PerformanceModel, PlanParams, predict_task
 from d2caf.tasks import Task, TaskArea, TaskId
@@ -95,15 +95,9 @@ class PredictionCache:
         heard: set[int] = set()
         for mate in teammates:
             heard.add(mate.vehicle_id)
-            model = (models or {}).get(mate.vehicle_id)
-            if model is None:
-                speed = mate.speed_mps
-                if speed is None or speed < min_speed_mps:
-                    speed = default_speed_mps
-                model = PerformanceModel(cruise_speed_mps=speed)
-            energy_left = None
-            if battery_wh is not None and mate.energy_pct is not None:
-                energy_left = mate.energy_pct / 100.0 * battery_wh
+            model, energy_left = mate_model(
+                mate, models, battery_wh, min_speed_mps, default_speed_mps
+            )
             inputs = (mate.east_m, mate.north_m, model, energy_left, mate.capabilities)
             last = self._last.get(mate.vehicle_id)
             if last is not None and last[0] == inputs and last[1] == keys:

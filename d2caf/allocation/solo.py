@@ -8,7 +8,8 @@ teammate is heard within its windows, and takes over again when one is.
 
 from __future__ import annotations
 
-from collections.abc import Collection, Mapping
+import math
+from collections.abc import Collection, Mapping, MutableMapping
 from typing import Any
 
 from d2caf.allocation.base import (
@@ -22,9 +23,9 @@ from d2caf.allocation.base import (
 )
 from d2caf.errors import ConfigError
 from d2caf.parameters import Parameters, declares
-from d2caf.tasks import Task
+from d2caf.tasks import Task, TaskId
 
-__all__ = ["SOLO_PARAMETERS", "SoloScheduler", "lost_claim", "solo_allocator"]
+__all__ = ["SOLO_PARAMETERS", "SoloScheduler", "keep_or_leave", "lost_claim", "solo_allocator"]
 
 
 def lost_claim(task: Task | None, vehicle_id: int) -> str:
@@ -39,6 +40,35 @@ def lost_claim(task: Task | None, vehicle_id: int) -> str:
     if task.state in HELD_STATES:
         return f"lost the claim to vehicle {task.vehicle} (merge order, epoch {task.epoch})"
     return f"task is {task.state} in epoch {task.epoch}: no longer ours"
+
+
+def keep_or_leave(
+    view: AllocationView,
+    running: TaskId,
+    expected_s: MutableMapping[TaskId, float],
+    *,
+    give_up_factor: float,
+    noun: str,
+    kept: str,
+) -> Decision:
+    """What a bid-based allocator does with the task it runs: YIELD it if the claim is lost,
+    GIVE_UP if it has run past ``give_up_factor`` x the time expected of it (``expected_s``,
+    filled at the first look when the bid is not known), else KEEP it (``kept`` the reason;
+    ``{expected}`` in it is the expected time)."""
+    why = lost_claim(view.task(running), view.vehicle_id)
+    if why:
+        return Decision(DecisionKind.YIELD, running, why)
+    started = view.own_progress.started_s
+    active_s = 0.0 if started is None else view.now_s - started
+    expected = expected_s.get(running)
+    if expected is None:
+        own = view.own_predictions.get(running)
+        expected = active_s + (own.duration_s if own is not None else math.inf)
+        expected_s[running] = expected
+    if active_s > give_up_factor * expected:
+        reason = f"active {active_s:.0f} s > {give_up_factor:g} x {noun}{expected:.0f} s"
+        return Decision(DecisionKind.GIVE_UP, running, reason)
+    return Decision(DecisionKind.KEEP, running, kept.format(expected=expected), expected - active_s)
 
 
 class SoloScheduler(Allocator):
