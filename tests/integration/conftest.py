@@ -1,5 +1,5 @@
 """Fixtures of the integration tests: network namespaces, free UDP ports, the MAVLink stub, a
-d2caf run serving JSON-RPC, the page tests' browser."""
+d2caf run serving JSON-RPC, the page tests' browser and topside instance."""
 
 from __future__ import annotations
 
@@ -18,7 +18,10 @@ from typing import TYPE_CHECKING, Any
 import pytest
 import yaml
 
+from d2caf.app import Application
+from d2caf.config import parse_config
 from d2caf.rpc import RpcClient
+from d2caf.transport import IdealMedium, MediumHub, Transport
 from d2caf_sitl.netns import NETNS_PREFIX, probe_netns
 
 if TYPE_CHECKING:
@@ -211,3 +214,28 @@ def chromium(tmp_path: Path) -> Chromium:
             "(`apt-get install -y chromium` or `make browser`; D2CAF_CHROMIUM=/path/to/chromium)"
         )
     return Chromium(str(CHROMIUM), tmp_path)
+
+
+def _topside_app(instance_id: int, transport: Transport | None = None) -> Application:
+    document = {
+        "instance": {"id": instance_id, "name": "topside"},
+        "task_dictionary": "mcm",
+        "streams": {
+            "acoustic": {
+                "transport": {"kind": "broker", "endpoint": "tcp://127.0.0.1:1"},
+                "frame": {"auth_key_hex": "ab" * 16},
+            }
+        },
+    }
+    if transport is None:
+        transport = MediumHub(IdealMedium()).transport(instance_id)
+    return Application.build(
+        parse_config(document, "topside.yaml"), transports={"acoustic": transport}
+    )
+
+
+@pytest.fixture
+def topside_app() -> Callable[..., Application]:
+    """Builds the page tests' topside instance: ``(instance_id, transport=None)``, its acoustic
+    stream on ``transport`` (default: an ideal medium of its own)."""
+    return _topside_app

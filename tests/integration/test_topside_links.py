@@ -17,7 +17,6 @@ from playwright.async_api import Page, expect
 from d2caf.app import Application
 from d2caf.codec import CodecRegistry
 from d2caf.comms import CommunicationsManager, DataStream
-from d2caf.config import parse_config
 from d2caf.link.frames import FrameCodec
 from d2caf.link.queue import OutgoingQueues, QueuePolicy
 from d2caf.operator import OperatorService
@@ -62,22 +61,6 @@ def status(sender: int, east_m: float) -> dict[str, Any]:
             "current_task": None, "capability_bits": 1, "squad_size": 3}  # fmt: skip
 
 
-def topside(hub: MediumHub) -> Application:
-    document = {
-        "instance": {"id": 9, "name": "topside"},
-        "task_dictionary": "mcm",
-        "streams": {
-            "acoustic": {
-                "transport": {"kind": "broker", "endpoint": "tcp://127.0.0.1:1"},
-                "frame": {"auth_key_hex": "ab" * 16},
-            }
-        },
-    }
-    return Application.build(
-        parse_config(document, "topside.yaml"), transports={"acoustic": hub.transport(9)}
-    )
-
-
 def sender(hub: MediumHub, node: int, app: Application) -> CommunicationsManager:
     """A squad member's link: the topside's frame configuration (key, sizes), its own id."""
     config = app.comms.streams()["acoustic"].frames.config
@@ -88,9 +71,9 @@ def sender(hub: MediumHub, node: int, app: Application) -> CommunicationsManager
     return manager
 
 
-def heard_over_a_lossy_link() -> Application:
+def heard_over_a_lossy_link(topside_app: Any) -> Application:
     hub = MediumHub(DropChosenFrames())
-    app = topside(hub)
+    app = topside_app(9, hub.transport(9))
     vehicle, gateway = sender(hub, 1, app), sender(hub, 5, app)
     for second in range(10):
         now = float(second)
@@ -124,8 +107,10 @@ async def shows_the_links(page: Page, server: TopsideServer) -> None:
     await expect(link).to_have_text("1/4 (25 %) frames lost, last one 1:37 ago via 5")
 
 
-def test_the_page_shows_the_frames_lost_and_the_last_frame_of_each_vehicle(chromium: Any) -> None:
-    app = heard_over_a_lossy_link()
+def test_the_page_shows_the_frames_lost_and_the_last_frame_of_each_vehicle(
+    chromium: Any, topside_app: Any
+) -> None:
+    app = heard_over_a_lossy_link(topside_app)
     service = OperatorService(app)
     # what the page shows is what collaborators.list answers over RPC
     links = {c["id"]: c["link"] for c in service.collaborators(NOW_S)}

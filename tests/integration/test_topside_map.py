@@ -14,12 +14,9 @@ from typing import Any
 
 from playwright.async_api import Page, expect
 
-from d2caf.app import Application
-from d2caf.config import parse_config
 from d2caf.operator import OperatorService
 from d2caf.topside import TopsideServer
 from d2caf.topside.server import Background
-from d2caf.transport import IdealMedium, MediumHub
 from d2caf_sitl.plot import sea_chart
 
 EXPECT_MS = 15_000
@@ -52,23 +49,6 @@ VEHICLES.append(
      "speed_mps": None, "depth_m": None, "energy_wh": None, "adapter": "mavlink",
      "d2caf": "onboard", "task": None, "track": []}
 )  # fmt: skip
-
-
-def topside_instance() -> Application:
-    document = {
-        "instance": {"id": 9, "name": "topside"},
-        "task_dictionary": "mcm",
-        "streams": {
-            "acoustic": {
-                "transport": {"kind": "broker", "endpoint": "tcp://127.0.0.1:1"},
-                "frame": {"auth_key_hex": "ab" * 16},
-            }
-        },
-    }
-    return Application.build(
-        parse_config(document, "topside.yaml"),
-        transports={"acoustic": MediumHub(IdealMedium()).transport(9)},
-    )
 
 
 def task(ident: str, state: str, east_m: float, north_m: float, **more: Any) -> dict[str, Any]:
@@ -279,8 +259,10 @@ async def names_everywhere(page: Page) -> None:
     )
 
 
-def test_the_map_zooms_pans_selects_and_marks_stale_vehicles(tmp_path: Path, chromium: Any) -> None:
-    app = topside_instance()
+def test_the_map_zooms_pans_selects_and_marks_stale_vehicles(
+    tmp_path: Path, chromium: Any, topside_app: Any
+) -> None:
+    app = topside_app(9)
     service = OperatorService(app)
     chart = tmp_path / "chart.png"
     sea_chart(BACKGROUND_M, chart, pixels_per_m=0.2)

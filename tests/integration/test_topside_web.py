@@ -22,11 +22,9 @@ from aiohttp import web
 from playwright.async_api import BrowserContext, Locator, Page, expect
 
 from d2caf.app import Application
-from d2caf.config import parse_config
 from d2caf.operator import OperatorService
 from d2caf.tasks import TaskId, TaskManager, TaskState
 from d2caf.topside import TopsideServer
-from d2caf.transport import IdealMedium, MediumHub
 from d2caf_sitl.scenario import load_default_scenario
 from d2caf_sitl.squad import SquadSimulation
 from d2caf_sitl.topside import PacedSquad, serve_simulation_async, topside_app
@@ -282,23 +280,6 @@ async def attacker_site(port: int, victim: str) -> web.AppRunner:
     return runner
 
 
-def topside_instance() -> Application:
-    document = {
-        "instance": {"id": 1, "name": "topside"},
-        "task_dictionary": "mcm",
-        "streams": {
-            "acoustic": {
-                "transport": {"kind": "broker", "endpoint": "tcp://127.0.0.1:1"},
-                "frame": {"auth_key_hex": "ab" * 16},
-            }
-        },
-    }
-    return Application.build(
-        parse_config(document, "topside.yaml"),
-        transports={"acoustic": MediumHub(IdealMedium()).transport(1)},
-    )
-
-
 async def defend(context: BrowserContext, app: Application) -> None:
     service = OperatorService(app)
     victim = service.inject("reacquire", 100.0, 100.0, now_s=100.0)["id"]
@@ -370,8 +351,7 @@ async def read_only(context: BrowserContext, service: OperatorService, victim: s
         await server.stop()
 
 
-async def attack(chromium: Any) -> None:
-    app = topside_instance()
+async def attack(chromium: Any, app: Application) -> None:
     try:
         rebound = "--host-resolver-rules=MAP rebound.test 127.0.0.1"
         async with chromium.context(viewport=(1200, 800), args=[rebound]) as context:
@@ -380,5 +360,7 @@ async def attack(chromium: Any) -> None:
         app.close()
 
 
-def test_a_page_of_another_origin_can_neither_write_nor_read(chromium: Any) -> None:
-    asyncio.run(attack(chromium))
+def test_a_page_of_another_origin_can_neither_write_nor_read(
+    chromium: Any, topside_app: Any
+) -> None:
+    asyncio.run(attack(chromium, topside_app(1)))
