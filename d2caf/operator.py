@@ -24,6 +24,7 @@ from typing import Any, TypeVar
 
 from d2caf.app import Application
 from d2caf.errors import CodecError, ConfigError, PluginError, UsageError
+from d2caf.operator_views import task_tree, waterspace_view
 from d2caf.tasks import (
     MAX_SEQUENCE,
     TASK_KEY,
@@ -204,6 +205,16 @@ class OperatorService:
     def task(self, task_id: str) -> dict[str, Any]:
         """One task, by its id ``"creator/sequence"``."""
         return self._known(_task_id(task_id)).as_dict()
+
+    def task_tree(self) -> list[dict[str, Any]]:
+        """Every task tree known here: each root composite task with its ``children``
+        (:func:`d2caf.operator_views.task_tree`); its state and progress follow its children."""
+        return task_tree(self.app)
+
+    def waterspace(self, now_s: float) -> dict[str, Any]:
+        """Live reservations, no-go zones, depth limits, conflicts and counts of this instance
+        (:func:`d2caf.operator_views.waterspace_view`)."""
+        return waterspace_view(self.app, _read(_REAL, "now_s", now_s))
 
     def history(
         self, since_s: float = 0, subject: str | None = None, limit: int = 1000

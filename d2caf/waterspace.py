@@ -370,6 +370,15 @@ class Waterspace:
         lifetime_s = self.lifetime_s
         return now_s < heard_s + lifetime_s and now_s < reservation.ends_s + lifetime_s
 
+    def lives_until_s(self, reservation: Reservation) -> float:
+        """When a live reservation dies if nothing more is heard (inf: held by our vehicle)."""
+        if reservation.vehicle in self._held:
+            return math.inf
+        source = self._source.get(reservation.key)
+        heard_s = -math.inf if source is None else self._heard_s.get(source, -math.inf)
+        end_s = min(heard_s, reservation.ends_s) + self.lifetime_s
+        return max(reservation.expires_s, end_s)
+
     def catch_up(self, now_s: float) -> None:
         """A peer heard again after a silence: say what we hold at once, so that a double
         reservation made meanwhile is settled now, not at the next renewal."""

@@ -148,6 +148,7 @@ def operator_methods(service: OperatorService, now_s: Callable[[], float]) -> li
         """Per stream: frames and bytes sent, received, refused and lost."""
         return service.link_stats(now_s())
 
+    tree, waterspace = _view_methods(service, now_s)
     return [
         MethodSpec("instance.status", status),
         MethodSpec("collaborators.list", collaborators),
@@ -157,6 +158,7 @@ def operator_methods(service: OperatorService, now_s: Callable[[], float]) -> li
             params={"state": Param(Choice(*(s.value for s in TaskState)), nullable=True)},
         ),
         MethodSpec("tasks.get", tasks_get, params={"task_id": _STRING}),
+        tree,
         MethodSpec(
             "tasks.inject",
             tasks_inject,
@@ -186,6 +188,7 @@ def operator_methods(service: OperatorService, now_s: Callable[[], float]) -> li
             },
         ),
         MethodSpec("link.stats", link_stats),
+        waterspace,
         MethodSpec(
             "waterspace.no_go.add",
             no_go_add,
@@ -197,4 +200,21 @@ def operator_methods(service: OperatorService, now_s: Callable[[], float]) -> li
                 "bottom_m": Param(Real(), nullable=True),
             },
         ),
+    ]
+
+
+def _view_methods(service: OperatorService, now_s: Callable[[], float]) -> list[MethodSpec]:
+    """``tasks.tree`` and ``waterspace.status`` (:mod:`d2caf.operator_views`)."""
+
+    def tasks_tree() -> list[dict[str, Any]]:
+        """Every task tree: each root composite task with its children (state derived)."""
+        return service.task_tree()
+
+    def waterspace_status() -> dict[str, Any]:
+        """Live reservations, no-go zones, depth limits, conflicts and counts."""
+        return service.waterspace(now_s())
+
+    return [
+        MethodSpec("tasks.tree", tasks_tree),
+        MethodSpec("waterspace.status", waterspace_status),
     ]

@@ -9,7 +9,8 @@ Routes::
     GET  /                        the page (static/index.html)
     GET  /static/{file}           its script and style sheet (nothing comes from the internet)
     GET  /api/session             {"token", "writes"}: a page session's anti-CSRF token
-    GET  /api/state               status, collaborators, tasks, link statistics, vehicles, area
+    GET  /api/state               status, collaborators, tasks, task trees, waterspace, link
+                                  statistics, task types, vehicles, area
     POST /api/tasks               inject: {"task_type", "east_m", "north_m"[, "priority"]}
     POST /api/tasks/{id}/cancel   cancel ("1/3" as /api/tasks/1/3/cancel)
     GET  /api/background          the image under the map, if one was given
@@ -249,6 +250,8 @@ class TopsideServer:
             "status": service.status(now_s),
             "collaborators": collaborators,
             "tasks": service.tasks(),
+            "task_tree": service.task_tree(),
+            "waterspace": service.waterspace(now_s),
             "links": service.link_stats(now_s),
             "task_types": _task_types(service),
             "area": None,
@@ -436,14 +439,22 @@ def _datum(lat_deg: float, lon_deg: float) -> dict[str, float]:
     return {"lat_deg": lat_deg, "lon_deg": lon_deg, "earth_radius_m": EARTH_RADIUS_M}
 
 
-def _task_types(service: OperatorService) -> list[dict[str, str]]:
-    """What the inject form offers: each type of the instance's dictionary, point or area."""
+def _task_types(service: OperatorService) -> list[dict[str, Any]]:
+    """What the inject form offers: each type of the instance's dictionary, point or area, its
+    parameter's name and unit (``None``: it takes none), and whether it decomposes."""
     tasks = service.app.tasks
     if tasks is None:
         return []
     dictionary = tasks.dictionary
     return [
-        {"name": name, "geometry": dictionary[name].geometry.value} for name in dictionary.names
+        {
+            "name": name,
+            "geometry": dictionary[name].geometry.value,
+            "parameter": dictionary[name].parameter,
+            "parameter_unit": dictionary[name].parameter_unit,
+            "composite": dictionary.decomposition(name) is not None,
+        }
+        for name in dictionary.names
     ]
 
 

@@ -93,6 +93,9 @@
     box.id = "cursor";
     box.textContent = "east –, north –";
   });
+  // task trees, the waterspace layers (with Leaflet's layer control), areas drawn by drag
+  const overlays = window.D2cafOverlays({ map, ll, colourOf, escape, duration, finite,
+    STATE_COLOURS, redraw: () => { if (latest) render(latest); } });
 
   function squadBounds(s) {
     const points = [];
@@ -231,12 +234,18 @@
       if (!finite(t.east_m) || !finite(t.north_m)) continue;
       const colour = STATE_COLOURS[t.state] || "#000";
       const title = `${t.task_type} ${t.id}: ${t.state}`;
+      const chosen = overlays.chosen() === t.id;
       if (t.area) {
-        const shape = L.polygon(corners(t), { className: `task area state-${t.state}`,
-          color: colour, weight: 2, fillOpacity: 0.08, interactive: false });
+        // a composite task (a clearance): its area dashed, unfilled; its boxes outlined by state
+        const shape = L.polygon(corners(t), { className: `task area state-${t.state}`
+          + (chosen ? " chosen" : ""), color: colour, weight: chosen ? 5 : t.composite ? 2.5 : 2,
+        dashArray: t.composite ? "10 6" : null, fillOpacity: t.composite ? 0 : 0.08, interactive: false });
         shape.addTo(layers.area);
         const path = shape.getElement();
         path.dataset.taskId = t.id; path.dataset.state = t.state; path.dataset.type = t.task_type;
+        path.dataset.composite = t.composite ? "yes" : "no";
+        path.dataset.chosen = chosen ? "yes" : "no";
+        if (t.parent) path.dataset.parent = t.parent;
         continue;
       }
       const spot = `${Math.round(t.east_m / 5)},${Math.round(t.north_m / 5)}`;
@@ -244,7 +253,8 @@
       stacked.set(spot, row + 1);
       // a ring, wider than a vehicle's icon: an active task is seen round the vehicle on it
       const html = `<span class="task point" data-task-id="${escape(t.id)}" data-state="${t.state}"`
-        + ` data-type="${escape(t.task_type)}" style="--swatch:${colour}" title="${escape(title)}"></span>`
+        + ` data-type="${escape(t.task_type)}" data-chosen="${chosen ? "yes" : "no"}"`
+        + ` style="--swatch:${colour}" title="${escape(title)}"></span>`
         + `<span class="map-label task-label" style="top:${row * 15 - 7}px">${escape(t.id)}</span>`;
       place("tasks", t.id, ll(t.east_m, t.north_m), html, "task-icon", null, -100);
     }
@@ -341,6 +351,7 @@
     if (Boolean(had) !== Boolean(datum)) drawGrid();
     if (!fitted && squadBounds(s)) { fitToSquad(); fitted = true; }
     drawArea(s);
+    overlays.draw(s, namesOf(s));
     drawTasks(s);
     drawContacts(s);
     drawStations(s);
@@ -375,6 +386,7 @@
     setText(link, linkText(heard.link, namesOf(s)));
     link.dataset.framesLost = heard.link ? heard.link.frames_lost : "";
     link.dataset.framesHeard = heard.link ? heard.link.frames_heard : "";
+    setText($("panel-water"), overlays.waterOf(s, v.id));
     setText($("panel-adapter"), v.adapter ? `${v.adapter}${v.d2caf ? ` (d2caf ${v.d2caf})` : ""}` : "–");
   }
   // the link to a member: its frames lost (gaps in the frame counters of the instance that
@@ -561,7 +573,7 @@
     }
     const point = s.task_types.find((t) => t.geometry === "point");
     if (point) select.value = point.name;
-    showAreaFields();
+    typeFields();
   }
 
   function render(s) {
@@ -580,6 +592,7 @@
     renderPanel(s, seen);
     renderVehicles(s, seen);
     renderTasks(s, seen, names);
+    overlays.render(s, names);
     renderCollaborators(s, names);
     renderLinks(s);
     renderTimeline(s, names);
@@ -615,9 +628,23 @@
     element.classList.toggle("ok", ok);
   }
 
-  function showAreaFields() {
-    const option = $("inject-type").selectedOptions[0];
-    $("inject-area").hidden = !option || option.dataset.geometry !== "area";
+  const AREA_HALF_M = 100; // an area's first guess: 200 x 200 m round the point clicked
+  const CORNERS = ["east-min", "north-min", "east-max", "north-max"];
+  function typeFields() {
+    const type = ((latest && latest.task_types) || []).find((t) => t.name === $("inject-type").value);
+    $("inject-area").hidden = !type || type.geometry !== "area";
+    $("inject-parameter-field").hidden = !type || !type.parameter;
+    if (type && type.parameter) {
+      setText($("inject-parameter-name"), type.parameter + (type.parameter_unit ? ` (${type.parameter_unit})` : ""));
+    }
+  }
+  function setCorners(box) {
+    const values = [box.east_min_m, box.north_min_m, box.east_max_m, box.north_max_m];
+    CORNERS.forEach((name, i) => { $(`inject-${name}`).value = Math.round(values[i]); });
+  }
+  function corners4() {
+    const [e0, n0, e1, n1] = CORNERS.map((name) => Number($(`inject-${name}`).value));
+    return { e0, n0, e1, n1, ok: [e0, n0, e1, n1].every(Number.isFinite) && e1 > e0 && n1 > n0 };
   }
 
   function openForm(east, north) {
@@ -625,12 +652,15 @@
     $("inject-east").value = east.toFixed(1);
     $("inject-north").value = north.toFixed(1);
     setText($("inject-position"), `east ${Math.round(east)} m, north ${Math.round(north)} m`);
+    setCorners({ east_min_m: east - AREA_HALF_M, north_min_m: north - AREA_HALF_M,
+      east_max_m: east + AREA_HALF_M, north_max_m: north + AREA_HALF_M });
     say($("inject-message"), "", false);
     $("inject-form").hidden = false;
     drawPick();
   }
 
   function closeForm() {
+    overlays.stopDrawing();
     pick = null;
     $("inject-form").hidden = true;
     layers.pick.clearLayers();
@@ -646,8 +676,18 @@
       priority: Number($("inject-priority").value),
     };
     if (option && option.dataset.geometry === "area") {
-      body.area = { width_m: Number($("inject-width").value), length_m: Number($("inject-length").value) };
+      // the area by its corners (typed, or drawn on the map): its centre, east and north sides
+      const c = corners4();
+      if (!c.ok) {
+        say($("inject-message"), "area: give its corners, east and north minimum below maximum", false);
+        return;
+      }
+      body.east_m = (c.e0 + c.e1) / 2;
+      body.north_m = (c.n0 + c.n1) / 2;
+      body.area = { width_m: c.e1 - c.e0, length_m: c.n1 - c.n0, orientation_deg: 0 };
     }
+    const parameter = $("inject-parameter").value.trim();
+    if (!$("inject-parameter-field").hidden && parameter !== "") body.parameter = Number(parameter);
     const { ok, data } = await post("/api/tasks", body);
     if (ok) {
       say($("inject-message"), `task ${data.id} (${data.task_type}) injected`, true);
@@ -715,7 +755,7 @@
   $("inject-priority").value = "3";
   renderLegend();
   map.on("click", (event) => {
-    if (!latest || !session.writes) return;
+    if (!latest || !session.writes || overlays.drawing() || overlays.swallowsClick()) return;
     openForm(event.latlng.lng, event.latlng.lat);
   });
   $("panel-close").addEventListener("click", () => select(null));
@@ -723,7 +763,20 @@
     const row = event.target.closest("tr[data-vehicle]");
     if (row) select(row.dataset.vehicle);
   });
-  $("inject-type").addEventListener("change", showAreaFields);
+  $("inject-type").addEventListener("change", typeFields);
+  $("inject-draw").addEventListener("click", () => {
+    say($("inject-message"), "Drag a rectangle on the map: the area's corners.", true);
+    overlays.startDrawing((box) => {
+      setCorners(box);
+      const c = corners4();
+      setText($("inject-position"), `east ${Math.round((c.e0 + c.e1) / 2)} m, north ${Math.round((c.n0 + c.n1) / 2)} m`);
+      say($("inject-message"), `area drawn: ${Math.round(c.e1 - c.e0)} x ${Math.round(c.n1 - c.n0)} m`, true);
+    });
+  });
+  for (const name of CORNERS) $(`inject-${name}`).addEventListener("change", () => {
+    const c = corners4();
+    if (c.ok) setText($("inject-position"), `east ${Math.round((c.e0 + c.e1) / 2)} m, north ${Math.round((c.n0 + c.n1) / 2)} m`);
+  });
   $("inject-form").addEventListener("submit", inject);
   $("inject-close").addEventListener("click", closeForm);
   $("tasks").tBodies[0].addEventListener("click", (event) => {
@@ -740,6 +793,7 @@
       return { x: box.left + point.x, y: box.top + point.y };
     },
     select,
+    overlays,
   };
   startSession().finally(() => {
     refresh();
