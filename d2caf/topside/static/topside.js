@@ -238,8 +238,9 @@
       if (t.area) {
         // a composite task (a clearance): its area dashed, unfilled; its boxes outlined by state
         const shape = L.polygon(corners(t), { className: `task area state-${t.state}`
-          + (chosen ? " chosen" : ""), color: colour, weight: chosen ? 5 : t.composite ? 2.5 : 2,
-        dashArray: t.composite ? "10 6" : null, fillOpacity: t.composite ? 0 : 0.08, interactive: false });
+          + (chosen ? " chosen" : ""), color: colour, weight: chosen ? 5 : t.composite ? 6 : 2,
+        opacity: t.composite && !chosen ? 0.45 : 1, dashArray: t.composite ? "12 6" : null,
+        fillOpacity: t.composite ? 0 : 0.08, interactive: false });
         shape.addTo(layers.area);
         const path = shape.getElement();
         path.dataset.taskId = t.id; path.dataset.state = t.state; path.dataset.type = t.task_type;

@@ -13,8 +13,10 @@ window.D2cafOverlays = (ctx) => {
   // -- the waterspace layers ------------------------------------------------------------------
   const reservations = L.layerGroup().addTo(map);
   const noGo = L.layerGroup().addTo(map);
-  L.control.layers(null, { "reservations": reservations, "no-go zones": noGo },
-    { collapsed: false, position: "topright" }).addTo(map);
+  // the layer control, on the map while the instance manages waterspace
+  const toggles = L.control.layers(null, { "reservations": reservations, "no-go zones": noGo },
+    { collapsed: false, position: "topright" });
+  let toggling = false;
   const shapes = { reservations: new Map(), noGo: new Map() };
 
   function band(top, bottom) {
@@ -58,6 +60,10 @@ window.D2cafOverlays = (ctx) => {
 
   function drawWaterspace(s, names) {
     const w = s.waterspace || {};
+    if (Boolean(w.managed) !== toggling) {
+      toggling = Boolean(w.managed);
+      if (toggling) toggles.addTo(map); else toggles.remove();
+    }
     for (const r of w.reservations || []) {
       const name = holderName(names, r.vehicle);
       const colour = colourOf(name);
