@@ -324,6 +324,7 @@ async def inject_a_clearance(page: Page, squad: Squad) -> None:
     await page.select_option("#inject-type", "clearance")
     await expect(page.locator("#inject-area")).to_be_visible()
     await expect(page.locator("#inject-parameter-field")).to_contain_text("lane spacing (m)")
+    await expect(page.locator("#map #pick-area")).to_have_count(1)  # 200 x 200 m round the click
     # a bad lane spacing: the server's error is shown, and nothing typed is lost
     await page.fill("#inject-parameter", "5000")
     await page.click("#inject-submit")
@@ -340,6 +341,15 @@ async def inject_a_clearance(page: Page, squad: Squad) -> None:
     await page.mouse.move(end["x"], end["y"], steps=6)
     await page.mouse.up()
     await expect(page.locator("#inject-message")).to_contain_text("area drawn")
+    # the area as it will go (redrawn at every state: read in one go in the page)
+    found = await page.wait_for_function(
+        "() => { const e = document.getElementById('pick-area');"
+        " return e && e.getBoundingClientRect().toJSON(); }",
+        timeout=EXPECT_MS,
+    )
+    drawn = await found.json_value()
+    assert abs(drawn["x"] - start["x"]) < 3 and abs(drawn["y"] - end["y"]) < 3, (drawn, start, end)
+    assert abs(drawn["x"] + drawn["width"] - end["x"]) < 3, (drawn, end)
     corners = [
         float(await page.locator(f"#inject-{name}").input_value())
         for name in ("east-min", "north-min", "east-max", "north-max")
@@ -351,6 +361,7 @@ async def inject_a_clearance(page: Page, squad: Squad) -> None:
     await expect(page.locator("#inject-message")).to_contain_text("injected", timeout=EXPECT_MS)
     made = await form.get_attribute("data-injected")
     assert made
+    await expect(page.locator("#map #pick-area")).to_have_count(0)
     row = page.locator(f'#tasks tr[data-task-id="{made}"]')
     await expect(row).to_contain_text("clearance", timeout=EXPECT_MS)
     task = squad.service.task(made)

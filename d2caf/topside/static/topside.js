@@ -329,6 +329,13 @@
       color: "#000", weight: 1.5, dashArray: "3 2", fill: false, interactive: false });
     ring.addTo(layers.pick);
     ring.getElement().id = "pick";
+    const c = corners4();
+    if ($("inject-area").hidden || !c.ok) return;
+    // the area the form would inject, as its corners stand
+    const area = L.rectangle([ll(c.e0, c.n0), ll(c.e1, c.n1)], { className: "pick-area",
+      color: "#17324d", weight: 1.5, dashArray: "5 3", fillOpacity: 0.05, interactive: false });
+    area.addTo(layers.pick);
+    area.getElement().id = "pick-area";
   }
 
   let backdrop = null; // the background image, as pMarineViewer draws one, under everything
@@ -554,7 +561,9 @@
       legend.appendChild(item);
     }
     const extra = [["vehicle ▲ and its fading track", "vehicle"], ["stale: dashed ring", "stale"],
-      ["lost: greyed, ✕", "lost"], ["station ■", "station"], ["contact ✕", "contact"]];
+      ["lost: greyed, ✕", "lost"], ["station ■", "station"], ["contact ✕", "contact"],
+      ["clearance: wide dashed band", "composite"], ["reservation: its holder's colour", "reservation"],
+      ["no-go zone: red, dotted", "no-go"]];
     for (const [text, key] of extra) {
       const item = document.createElement("span");
       item.dataset.legend = key;
@@ -764,11 +773,12 @@
     const row = event.target.closest("tr[data-vehicle]");
     if (row) select(row.dataset.vehicle);
   });
-  $("inject-type").addEventListener("change", typeFields);
+  $("inject-type").addEventListener("change", () => { typeFields(); drawPick(); });
   $("inject-draw").addEventListener("click", () => {
     say($("inject-message"), "Drag a rectangle on the map: the area's corners.", true);
     overlays.startDrawing((box) => {
       setCorners(box);
+      drawPick();
       const c = corners4();
       setText($("inject-position"), `east ${Math.round((c.e0 + c.e1) / 2)} m, north ${Math.round((c.n0 + c.n1) / 2)} m`);
       say($("inject-message"), `area drawn: ${Math.round(c.e1 - c.e0)} x ${Math.round(c.n1 - c.n0)} m`, true);
@@ -777,6 +787,7 @@
   for (const name of CORNERS) $(`inject-${name}`).addEventListener("change", () => {
     const c = corners4();
     if (c.ok) setText($("inject-position"), `east ${Math.round((c.e0 + c.e1) / 2)} m, north ${Math.round((c.n0 + c.n1) / 2)} m`);
+    drawPick();
   });
   $("inject-form").addEventListener("submit", inject);
   $("inject-close").addEventListener("click", closeForm);
