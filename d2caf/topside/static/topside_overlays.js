@@ -201,6 +201,7 @@ window.D2cafOverlays = (ctx) => {
     lastTree = s.task_tree || [];
     const root = $("task-tree");
     place(root, lastTree, names);
+    for (const [id, item] of nodes) if (!item.isConnected) nodes.delete(id); // gone from the trees
     $("task-tree-empty").hidden = lastTree.length > 0;
   }
   function find(id, list) {
