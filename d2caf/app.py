@@ -97,7 +97,7 @@ class Application:
         self._replay_saved_s: float | None = None
         self._reannounce: dict[tuple[str, TaskId], tuple[float, int]] = {}
         grace_s = (_REANNOUNCE_SPAN_PERIODS + 1) * config.status_period_s  # a Task's repeats
-        self.decomposer = Decomposer(config.id, grace_s=grace_s)
+        self.decomposer = Decomposer(config.id, grace_s=grace_s, workers=config.workers)
         self.anti_entropy: AntiEntropy | None = None
         """Digests and pushes (:mod:`d2caf.anti_entropy`), when the instance has tasks and its
         message sets carry ``d2caf.Digest``."""
@@ -218,8 +218,10 @@ class Application:
         for agent in self.agents:
             self._step_agent(agent, now_s, report, events, outgoing)
         for transition in self.decomposer.step(self.tasks, self.agents, self.collaborators, now_s):
-            events.append(self._task_event(transition.task, now_s, self.id, "decomposed here"))
+            cause = "decomposed here" if transition.key == "d2caf.Task" else "its parent cancelled"
+            events.append(self._task_event(transition.task, now_s, self.id, cause))
             outgoing.append((transition.key, transition.message))
+        events.extend(self.decomposer.tree_events(self.tasks, now_s))  # derived: recorded only
         if self.waterspace is not None:
             outgoing.extend(self.waterspace.step(now_s, self.agents, self.tasks))
         if events:

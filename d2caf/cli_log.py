@@ -2,7 +2,9 @@
 
 Like ``mavlogdump`` for a MAVLink log or ``alogview`` for a MOOS one: a run at sea (``d2caf
 run``) or in processes (``d2caf squad``) leaves one SQLite world store per instance, and this
-command tells its history: every task with the states it went through, every transition (when,
+command tells its history: every task with the states it went through (task trees as trees: a
+composite task such as a clearance, then its children indented under it, with the state and
+progress the store recorded for the parent; ``parent`` in the JSON), every transition (when,
 from what to what, on which vehicle, and why the instance believed it), every collaborator with
 what it last reported, and the links' statistics (``link`` events, recorded by the runner every
 minute). Times are mission time: seconds since the store's first event (the start is printed in
@@ -108,9 +110,39 @@ class StoreHistory:
                     "states": states,
                     "updates": len(history),
                     "reason": last.get("reason"),
+                    "parent": last.get("parent"),
+                    "composite": bool(last.get("composite", False)),
                 }
             )
         return rows
+
+    def task_tree(self) -> list[tuple[int, dict[str, Any]]]:
+        """The task rows as trees: each root (a task with no parent, or one whose parent this
+        store never recorded) in the order first heard, its children under it, with their
+        depth (0 for a root)."""
+        rows = self.task_rows()
+        known = {row["task"] for row in rows}
+        children: dict[str, list[dict[str, Any]]] = {}
+        for row in rows:
+            if row["parent"] in known:
+                children.setdefault(str(row["parent"]), []).append(row)
+        out: list[tuple[int, dict[str, Any]]] = []
+        placed: set[str] = set()
+
+        def place(row: dict[str, Any], depth: int) -> None:
+            if row["task"] in placed:  # a cycle of parent links (a malformed tree heard)
+                return
+            placed.add(row["task"])
+            out.append((depth, row))
+            for child in children.get(row["task"], []):
+                place(child, depth + 1)
+
+        for row in rows:
+            if row["parent"] not in known:
+                place(row, 0)
+        for row in rows:  # what only a cycle holds
+            place(row, 0)
+        return out
 
     def collaborator_rows(self) -> list[dict[str, Any]]:
         rows = []
@@ -279,9 +311,11 @@ def _tasks_table(history: StoreHistory) -> Table:
         ["task", "type", "east, north m", "state", "vehicle", "progress", "heard s", "done s",
          "states"],
     )  # fmt: skip
-    for row in history.task_rows():
+    for depth, row in history.task_tree():
+        # a child under its parent, indented; a composite task's progress is its children's
+        name = ("  " * (depth - 1) + "└ " if depth else "") + row["task"]
         table.add_row(
-            row["task"],
+            name,
             str(row["type"]),
             f"{_cell(row['east_m'])}, {_cell(row['north_m'])}",
             str(row["state"]),

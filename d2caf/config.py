@@ -34,6 +34,7 @@ Shape (every section but ``instance`` is optional)::
     #   rpc: {bind: "tcp://*:5580", curve: {server_secret_key_file: keys/server.key_secret,
     #                                       allowed_clients: [keys/operator.key, "<Z85 key>"]}}
     status_period_s: 60
+    workers: [{vehicle_id: 1, capabilities: [survey], cruise_speed_mps: 2.0}]  # d2caf.worker_table
 
 No agent means topside mode: the instance listens, relays and serves the operator interface.
 """
@@ -53,9 +54,11 @@ from d2caf.endpoints import endpoint_host, endpoint_is_local
 from d2caf.errors import ConfigError
 from d2caf.plugins import PluginRegistry
 from d2caf.plugins import registry as default_plugins
+from d2caf.tasks.decomposition import Worker
 from d2caf.validation import Choice, Duration, Integer, Node, Text, show
 from d2caf.waterspace import WaterspaceSettings
 from d2caf.waterspace_config import read_waterspace
+from d2caf.worker_table import dictionary_types, read_workers
 from d2caf.yamlfile import read_yaml
 
 __all__ = [
@@ -89,6 +92,7 @@ _TOP_KEYS = {
     "rpc",
     "status_period_s",
     "waterspace",
+    "workers",
 }
 _NODE_ID = Integer(at_least=0, at_most=62)
 
@@ -140,6 +144,8 @@ class InstanceConfig:
     """How often each agent's allocator decides (``allocator.period_s``)."""
     waterspace: WaterspaceSettings | None = None
     """Waterspace management and no-go zones (``d2caf.waterspace_config``); None: none."""
+    workers: tuple[Worker, ...] | None = None
+    """The squad's worker table for decompositions (``d2caf.worker_table``); None: none."""
 
     @property
     def topside(self) -> bool:
@@ -186,6 +192,12 @@ def parse_config(
     rpc = read_rpc(root["rpc"], base, environ) if root["rpc"].present else None
     status_period_s = root["status_period_s"].read(Duration(), default=60.0)
     waterspace = read_waterspace(root["waterspace"]) if root["waterspace"].given else None
+    workers_node = root["workers"]
+    workers = (
+        read_workers(workers_node, dictionary_types(task_dictionary, plugins))
+        if workers_node.given
+        else None
+    )
     root.problems.raise_if_any(ConfigError)
     return InstanceConfig(
         id=instance_id,
@@ -203,6 +215,7 @@ def parse_config(
         status_period_s=status_period_s,
         allocation_period_s=period_s,
         waterspace=waterspace,
+        workers=workers,
     )
 
 

@@ -15,7 +15,15 @@ transitions to record and send. The rules of a decomposition are in
   are the vehicles this instance knows that can do the children (its own agents, and the
   collaborators by their announced capability bits), all at the default cruise speed: boxes of
   equal lanes. Two instances that decompose the same parent with the same table make the same
-  children (:meth:`~d2caf.tasks.TaskManager.decompose`), and the merge keeps them one set.
+  children (:meth:`~d2caf.tasks.TaskManager.decompose`), and the merge keeps them one set;
+- a composite task cancelled (by the operator, here or on another instance): the instance
+  cancels the open children it created itself (:meth:`Decomposer.step`). The instance that
+  cancels a tree cancels the children it knows; this catches those it had not heard of yet
+  (e.g. a contact's reacquire created just before the cancel reached its vehicle), whose
+  creator is the one instance sure to know them;
+- the world model records a composite task again whenever its derived state or progress
+  changes (:meth:`Decomposer.tree_events`), so that the store, ``d2caf log STORE`` and a
+  restarted instance see the tree's state, which is never sent.
 """
 
 from __future__ import annotations
@@ -24,8 +32,9 @@ from collections.abc import Iterable, Sequence
 
 from d2caf.agent import Agent
 from d2caf.collaborators import CollaboratorManager
-from d2caf.tasks import TaskId, TaskManager, TaskTransition
+from d2caf.tasks import TaskId, TaskManager, TaskState, TaskTransition
 from d2caf.tasks.decomposition import Worker
+from d2caf.world import TASK, Event
 
 __all__ = ["DEFAULT_CRUISE_MPS", "Decomposer"]
 
@@ -36,13 +45,21 @@ DEFAULT_CRUISE_MPS = 1.5
 class Decomposer:
     """One instance's decomposition policy (see the module docstring)."""
 
-    def __init__(self, local_id: int, *, grace_s: float = 120.0) -> None:
+    def __init__(
+        self,
+        local_id: int,
+        *,
+        grace_s: float = 120.0,
+        workers: Sequence[Worker] | None = None,
+    ) -> None:
         self.local_id = local_id
         self.grace_s = grace_s
-        self.workers: Sequence[Worker] | None = None
-        """The squad's table of workers (None: what this instance knows, at the default speed)."""
+        self.workers: Sequence[Worker] | None = workers
+        """The squad's table of workers (the configuration's ``workers``, d2caf.worker_table;
+        None: what this instance knows, at the default speed)."""
         self._first_seen_s: dict[TaskId, float] = {}
         self._settled: set[TaskId] = set()  # decomposed, finished or cancelled: never again
+        self._recorded: dict[TaskId, tuple[object, ...]] = {}  # a tree's view last recorded
 
     def step(
         self,
@@ -57,10 +74,12 @@ class Decomposer:
         out: list[TaskTransition] = []
         workers: Sequence[Worker] | None = None
         for task_id in tasks.composite_ids():
-            if task_id in self._settled:
-                continue
             task = tasks.get(task_id)
             if task is None:
+                continue
+            if task.state is TaskState.CANCELLED:
+                out.extend(self._cancel_own_children(tasks, task_id, now_s))
+            if task_id in self._settled:
                 continue
             if task.state.terminal or tasks.is_decomposed(task_id):
                 self._settled.add(task_id)
@@ -75,6 +94,39 @@ class Decomposer:
             if made:
                 self._settled.add(task_id)
                 out.extend(made)
+        return out
+
+    def _cancel_own_children(
+        self, tasks: TaskManager, parent_id: TaskId, now_s: float
+    ) -> list[TaskTransition]:
+        # the parent's cancel reached here: what this instance created under it goes too
+        out: list[TaskTransition] = []
+        for child in tasks.children(parent_id):
+            if child.state.terminal or child.id.creator != self.local_id:
+                continue
+            if child.composite:
+                out.extend(tasks.cancel_tree(child.id, now_s=now_s, vehicle=self.local_id))
+            else:
+                out.append(tasks.cancel(child.id, now_s=now_s, vehicle=self.local_id))
+        return out
+
+    def tree_events(self, tasks: TaskManager | None, now_s: float) -> list[Event]:
+        """A world-model event for each composite task whose derived view (state, progress,
+        who cancelled it) changed since it was last recorded here: its data is the task's
+        :meth:`~d2caf.tasks.Task.as_dict`, its parent link included."""
+        if tasks is None:
+            return []
+        out: list[Event] = []
+        for task_id in tasks.composite_ids():
+            task = tasks.get(task_id)
+            if task is None:
+                continue
+            view = (task.state, task.epoch, task.vehicle, round(task.progress_pct, 1))
+            if self._recorded.get(task_id) == view:
+                continue
+            self._recorded[task_id] = view
+            cause = "its children changed"
+            out.append(Event(now_s, TASK, f"task:{task_id}", task.as_dict(), None, cause))
         return out
 
     def _workers(

@@ -1,8 +1,9 @@
 """A clearance mission in the simulator (``mission: clearance``): one task, the squad does the rest.
 
 At mission time 0 the operator injects one ``clearance`` of the scenario's area on the (first)
-gateway, and every instance is given the squad's worker table (each vehicle's id, task types
-and cruise speed, from the scenario: the performance models a squad loads before it sails), so
+gateway. Every instance holds the squad's worker table (each vehicle's id, task types and
+cruise speed, from the scenario: the ``workers`` section of its configuration, the performance
+models a squad loads before it sails, :func:`squad_workers`), so
 that any instance that decomposes the clearance makes the same survey boxes
 (:mod:`d2caf.tasks.decomposition`). The survey boxes are recorded as the world's tasks when an
 instance makes them; the contacts' reacquire and identify tasks join the clearance by their
@@ -53,10 +54,8 @@ def squad_workers(scenario: Scenario) -> list[Worker]:
 
 
 def start_clearance(squad: SquadSimulation, app: Application, lane_spacing_m: float) -> Task:
-    """Mission time 0: the worker table on every instance, and the one clearance task."""
-    workers = squad_workers(squad.scenario)
-    for each in squad.apps.values():
-        each.decomposer.workers = workers
+    """Mission time 0: the one clearance task (every instance loaded the squad's worker table
+    with its configuration, d2caf_sitl.squad_build)."""
     area = squad.scenario.area
     # the north-south survey legs of the strips, as the survey mission flies them:
     # the width is east-west
@@ -71,13 +70,7 @@ def start_clearance(squad: SquadSimulation, app: Application, lane_spacing_m: fl
 
 
 def record_children(squad: SquadSimulation, parents: list[TaskId]) -> None:
-    """Record the derived children (survey boxes) of the clearances that some instance made;
-    an instance restarted by the fault plan gets the worker table again."""
-    if parents:
-        workers = squad_workers(squad.scenario)
-        for app in squad.apps.values():
-            if app.decomposer.workers is None:
-                app.decomposer.workers = workers
+    """Record the derived children (survey boxes) of the clearances that some instance made."""
     for parent in parents:
         for offset in range(1, MAX_DERIVED_CHILDREN + 1):
             child_id = derived_id(parent, offset)

@@ -50,7 +50,9 @@ import yaml
 
 from d2caf.errors import ConfigError
 from d2caf.geo import local_to_latlon
+from d2caf.worker_table import workers_document
 from d2caf_sitl.channel import AcousticChannel
+from d2caf_sitl.clearance import squad_workers
 from d2caf_sitl.micromodem_squad import emulator_argv, use_micromodem
 from d2caf_sitl.scenario import Scenario, VehicleConfig
 from d2caf_sitl.squad_build import DATUM, SquadOptions, instance_agents, instance_document
@@ -257,6 +259,7 @@ class _Planner:
         layout = self.layout
         rpc = f"tcp://127.0.0.1:{self.ports()}"
         document["world"] = {"store": "sqlite", "path": str(layout.workdir / f"{name}.sqlite")}
+        document["workers"] = workers_document(squad_workers(layout.scenario))  # the mission's
         if layout.modem is not None:
             self._modem(name, document, node, where)
         else:

@@ -82,6 +82,7 @@ def process_report(
                 mines.get("detected"),
                 mines.get("identified"),
                 mines.get("contacts"),
+                mines.get("neutralized"),
             ),
             duplicate_effort_s=world.get("duplicate_effort_s"),
             busy_s=world.get("busy_s"),
@@ -95,6 +96,7 @@ def process_report(
             vehicles=_vehicles(squad, world),
             faults=_faults(squad, broker),
             log_digest=None,  # processes on a wall clock: no deterministic event log
+            task_tree=world.get("task_tree"),  # the world's view of the instances' trees
             processes=ProcessFacts(
                 count=len(squad.procs),
                 dead=dict(squad.dead),

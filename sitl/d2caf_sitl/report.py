@@ -76,13 +76,10 @@ and done by another vehicle)."""
 ONLY_IN_SIMULATOR: tuple[str, ...] = (
     "log_digest",
     "faults.tasks_lost_with_instance",
-    "mines.neutralized",
-    "task_tree",
     "waterspace",
 )
-"""Report fields (dotted paths) that ``d2caf squad`` cannot know: ``None`` there (its world
-process injects survey strips, not a clearance, and neutralizes nothing; its processes have no
-ground truth of positions for the waterspace measures)."""
+"""Report fields (dotted paths) that ``d2caf squad`` cannot know: ``None`` there (its processes
+have no ground truth of positions for the waterspace measures)."""
 
 ONLY_IN_PROCESSES: tuple[str, ...] = ("processes",)
 """Report fields (dotted paths) that ``d2caf sim`` cannot know: ``None`` there."""
@@ -140,7 +137,7 @@ class MineFacts:
     identified: int | None
     contacts: int | None
     neutralized: int | None = None
-    """Mines a neutralize task removed from the world (simulator only)."""
+    """Mines a neutralize task removed from the world."""
 
 
 @dataclass(frozen=True)
@@ -215,7 +212,8 @@ class RunFacts:
     processes: ProcessFacts | None = None
     task_tree: Sequence[Mapping[str, Any]] | None = None
     """Each composite task, its state, its children and its survey boxes' finish times
-    (:func:`d2caf_sitl.clearance.tree_report`; simulator only)."""
+    (:func:`d2caf_sitl.clearance.tree_report`; in processes the world process's view of the
+    instances' trees, :mod:`d2caf_sitl.clearance_process`)."""
     waterspace: Mapping[str, Any] | None = None
     """The waterspace measures (:mod:`d2caf_sitl.waterspace_watch`) of a scenario with a
     ``waterspace`` section, simulator only."""

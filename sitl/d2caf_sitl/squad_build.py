@@ -9,7 +9,9 @@
   gateway's agent, which shares the gateway's modem with its d2caf frames;
 - one real :class:`~d2caf.app.Application` per vehicle that runs d2caf onboard and per gateway,
   composed from its configuration (:func:`instance_document`) like at sea, with the in-memory
-  transport of its node on the channel's :class:`~d2caf.transport.MediumHub`;
+  transport of its node on the channel's :class:`~d2caf.transport.MediumHub`, and the squad's
+  worker table (``workers``: every vehicle's task types and cruise speed, which decompositions
+  size their children to) as every instance of a squad at sea loads it;
 - each instance's world store, which outlives its Application: a :class:`~d2caf.world.MemoryStore`
   kept by the builder (a disk), or a :class:`~d2caf.runtime.sqlite_store.SQLiteStore` in
   ``SquadOptions.store_dir``.
@@ -37,6 +39,7 @@ from d2caf.errors import ConfigError
 from d2caf.plans import PerformanceModel, PlanParams
 from d2caf.runtime.sqlite_store import SQLiteStore
 from d2caf.transport import InMemoryTransport, MediumHub, Received, SharedTransport, Transport
+from d2caf.worker_table import workers_document
 from d2caf.world import MemoryStore, Store
 from d2caf_adapters.can import CanAdapter
 from d2caf_adapters.detached_ccl import CclAdapter
@@ -45,6 +48,7 @@ from d2caf_adapters.mavlink import MavlinkAdapter
 from d2caf_sitl.can_vehicle import CanVehicle
 from d2caf_sitl.ccl_vehicle import CclVehicle, CclVehicleNode, attach_ccl_vehicle
 from d2caf_sitl.channel import AcousticChannel
+from d2caf_sitl.clearance import squad_workers
 from d2caf_sitl.kernel import Simulation
 from d2caf_sitl.mavlink_vehicle import MavlinkVehicle
 from d2caf_sitl.scenario import Scenario, VehicleConfig
@@ -243,6 +247,7 @@ class SquadBuilder:
         )
         if self.scenario.waterspace is not None:
             document["waterspace"] = self.scenario.waterspace.instance_section()
+        document["workers"] = workers_document(squad_workers(self.scenario))
         instance = parse_config(document, f"scenario {self.scenario.name}: {config.name}")
         adapters = {agent.name: adapter for agent, adapter in agents if adapter is not None}
         return Application.build(

@@ -50,6 +50,8 @@ from typing import Any
 from d2caf.errors import D2cafError
 from d2caf.rpc import RpcClient
 from d2caf_sitl.broker import broker_control
+from d2caf_sitl.clearance import NEUTRALIZE
+from d2caf_sitl.clearance_process import TreeWatch, can_neutralize, clearance_params
 from d2caf_sitl.kernel import Simulation
 from d2caf_sitl.mcm_world import Contact, TrackSegment
 from d2caf_sitl.report import most_advanced
@@ -110,6 +112,8 @@ class WorldProcess:
         self._down_until: dict[str, float] = {}  # instance -> monotonic time to try it again
         self._last_on_task: dict[str, tuple[str, str, tuple[float, float, float]]] = {}
         """task -> (instance, vehicle, position) when last seen running it."""
+        self.trees = TreeWatch(self.scenario)
+        """The clearance's tree as the instances list it (d2caf_sitl.clearance_process)."""
 
     def clock_s(self) -> float:
         """The scaled clock every process of the squad shares (mission seconds since its epoch)."""
@@ -183,8 +187,15 @@ class WorldProcess:
         self.states[task_id] = "open"
 
     def start_mission(self) -> None:
-        """Mission time 0: the operator's survey tasks, one strip of the area per surveyor."""
+        """Mission time 0: the operator's survey tasks, one strip of the area per surveyor;
+        for ``mission: clearance``, the one clearance task (the squad decomposes it)."""
         self.clock_zero_s = self.clock_s()
+        if self.scenario.mission == "clearance":
+            lane_spacing_m = float(self.plan["lane_spacing_m"])
+            params = clearance_params(self.scenario, lane_spacing_m)
+            target = str(self.plan["mission_instance"])
+            self._inject(_Injection(target, params))
+            return
         surveyors = [v for v in self.scenario.vehicles if "survey" in v.capabilities]
         if not surveyors:
             return
@@ -281,6 +292,9 @@ class WorldProcess:
         contact = next((c for c in self.contacts if c.id == task["contact"]), None)
         if position is None:
             position = self.vehicles[vehicle]["position"]
+        if task["type"] in ("identify", NEUTRALIZE):
+            self._follow_up(instance, task, contact)
+            return
         if task["type"] != "reacquire" or contact is None or position is None:
             return
         verdict = self.sensor.inspect(self.world, contact, position[:2], self.sim.rng("sensor"))
@@ -294,6 +308,25 @@ class WorldProcess:
                 contact.north_m,
                 contact,
                 parameter=contact_parameter(contact.id),
+            )
+
+    def _follow_up(self, instance: str, task: Mapping[str, Any], contact: Contact | None) -> None:
+        """An identify of a true mine done: a neutralize (when a vehicle can); a neutralize
+        done: its mine leaves the world (as in the simulator, d2caf_sitl.clearance)."""
+        if contact is None or contact.object_id is None:
+            return
+        if task["type"] == NEUTRALIZE:
+            if self.world.neutralize(contact.object_id):
+                self._log("neutralized", contact=contact.id, object=contact.object_id)
+            return
+        if self.world.object(contact.object_id).is_mine and can_neutralize(self.scenario):
+            self._task(
+                instance,
+                NEUTRALIZE,
+                contact.east_m,
+                contact.north_m,
+                contact,
+                parameter=contact.id % 1024,
             )
 
     def _sense(self, now: float) -> None:
@@ -333,8 +366,11 @@ class WorldProcess:
         known: dict[str, list[str]] = {}
         for instance in self.instances:
             listed = self._call(instance, "tasks.list")
+            self.trees.heard(listed or [])
             for task in listed or []:
                 known.setdefault(_task_key(task["id"]), []).append(str(task["state"]))
+        for task_id, task_type in self.trees.new_children(self.tasks):  # a clearance's boxes
+            self._record(task_id, task_type, None)
         for task_id, states in known.items():
             if task_id in self.states:
                 self.states[task_id] = most_advanced([self.states[task_id], *states])
@@ -372,7 +408,9 @@ class WorldProcess:
                 "detected": len({c.object_id for c in self.contacts if c.object_id in mines}),
                 "identified": len(identified),
                 "contacts": len(self.contacts),
+                "neutralized": len(self.world.neutralized),
             },
+            "task_tree": self.trees.report(self.tasks, self.states),
             "busy_s": round(self.busy_s, 1),
             "duplicate_effort_s": round(self.duplicate_effort_s, 1),
             "vehicles": {
