@@ -222,6 +222,7 @@ class Application:
             events.append(self._task_event(transition.task, now_s, self.id, cause))
             outgoing.append((transition.key, transition.message))
         events.extend(self.decomposer.tree_events(self.tasks, now_s))  # derived: recorded only
+        report.errors.extend(self.decomposer.take_problems())
         if self.waterspace is not None:
             outgoing.extend(self.waterspace.step(now_s, self.agents, self.tasks))
         if events:

@@ -21,6 +21,9 @@ transitions to record and send. The rules of a decomposition are in
   cancels a tree cancels the children it knows; this catches those it had not heard of yet
   (e.g. a contact's reacquire created just before the cancel reached its vehicle), whose
   creator is the one instance sure to know them;
+- children heard from another instance are compared with what this instance's table makes
+  of the parent; a difference is reported (:meth:`Decomposer.take_problems`, the instance's
+  log): the squad's tables differ, which the configurations must not let happen;
 - the world model records a composite task again whenever its derived state or progress
   changes (:meth:`Decomposer.tree_events`), so that the store, ``d2caf log STORE`` and a
   restarted instance see the tree's state, which is never sent.
@@ -32,8 +35,8 @@ from collections.abc import Iterable, Sequence
 
 from d2caf.agent import Agent
 from d2caf.collaborators import CollaboratorManager
-from d2caf.tasks import TaskId, TaskManager, TaskState, TaskTransition
-from d2caf.tasks.decomposition import Worker
+from d2caf.tasks import Task, TaskId, TaskManager, TaskState, TaskTransition
+from d2caf.tasks.decomposition import ChildSpec, Worker, derived_offset
 from d2caf.world import TASK, Event
 
 __all__ = ["DEFAULT_CRUISE_MPS", "Decomposer"]
@@ -60,6 +63,8 @@ class Decomposer:
         self._first_seen_s: dict[TaskId, float] = {}
         self._settled: set[TaskId] = set()  # decomposed, finished or cancelled: never again
         self._recorded: dict[TaskId, tuple[object, ...]] = {}  # a tree's view last recorded
+        self._checked: set[TaskId] = set()  # children heard, compared with this table
+        self._problems: list[str] = []
 
     def step(
         self,
@@ -93,8 +98,47 @@ class Decomposer:
             made = tasks.decompose(task_id, workers, now_s=now_s)
             if made:
                 self._settled.add(task_id)
+                self._checked.add(task_id)  # its children are this table's
                 out.extend(made)
+        for task_id in sorted(self._settled - self._checked):
+            self._check_table(tasks, task_id)
         return out
+
+    def take_problems(self) -> list[str]:
+        """What went wrong since the last call, for the instance's log: children heard that
+        this instance's worker table would not make (the squad's tables differ)."""
+        problems, self._problems = self._problems, []
+        return problems
+
+    def _check_table(self, tasks: TaskManager, parent_id: TaskId) -> None:
+        # another instance decomposed it: with the same table, its children are ours
+        if self.workers is None or parent_id in self._checked:
+            return
+        parent = tasks.get(parent_id)
+        rule = None if parent is None else tasks.dictionary.decomposition(parent.task_type)
+        if parent is None or rule is None:
+            self._checked.add(parent_id)
+            return
+        specs = {spec.offset: spec for spec in rule.split(parent, self.workers)}
+        heard = {
+            offset: child
+            for child in tasks.children(parent_id)
+            if (offset := derived_offset(child.id, parent_id)) is not None
+        }
+        if not heard and parent.state.terminal:  # finished or cancelled undecomposed
+            self._checked.add(parent_id)
+            return
+        for offset, child in sorted(heard.items()):
+            spec = specs.get(offset)
+            if spec is None or not _same_child(child, spec):
+                self._checked.add(parent_id)
+                self._problems.append(
+                    f"{parent}: child {child.id} is not what this instance's worker table "
+                    "makes of it: the squad's tables differ (check every instance's workers)"
+                )
+                return
+        if set(specs) <= set(heard):
+            self._checked.add(parent_id)
 
     def _cancel_own_children(
         self, tasks: TaskManager, parent_id: TaskId, now_s: float
@@ -151,3 +195,19 @@ class Decomposer:
             for vehicle_id, names in sorted(known.items())
             if names
         ]
+
+
+def _same_child(child: Task, spec: ChildSpec) -> bool:
+    # within the d2caf.Task message's steps (2 m positions, 4 m sides, 1.4 degrees)
+    if (child.task_type, child.parameter) != (spec.task_type, spec.parameter):
+        return False
+    if abs(child.east_m - spec.east_m) > 1.0 or abs(child.north_m - spec.north_m) > 1.0:
+        return False
+    if child.area is None or spec.area is None:
+        return child.area is None and spec.area is None
+    mine = spec.area.folded()
+    return (
+        abs(child.area.width_m - mine.width_m) <= 2.0
+        and abs(child.area.length_m - mine.length_m) <= 2.0
+        and abs(child.area.orientation_deg - mine.orientation_deg) <= 1.0
+    )

@@ -34,6 +34,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "NEUTRALIZE",
+    "clearance_params",
     "neutralize_follow_up",
     "record_children",
     "squad_workers",
@@ -53,19 +54,31 @@ def squad_workers(scenario: Scenario) -> list[Worker]:
     ]
 
 
+def clearance_params(scenario: Scenario, lane_spacing_m: float) -> dict[str, Any]:
+    """The ``tasks.inject`` parameters of the one clearance (as the simulator injects it):
+    the scenario's area, its survey legs north-south, the squad's lane spacing."""
+    area = scenario.area
+    return {
+        "task_type": "clearance",
+        "east_m": (area.east_min_m + area.east_max_m) / 2.0,
+        "north_m": (area.north_min_m + area.north_max_m) / 2.0,
+        "area": {"width_m": area.width_m, "length_m": area.height_m},
+        "parameter": round(lane_spacing_m),
+    }
+
+
 def start_clearance(squad: SquadSimulation, app: Application, lane_spacing_m: float) -> Task:
     """Mission time 0: the one clearance task (every instance loaded the squad's worker table
-    with its configuration, d2caf_sitl.squad_build)."""
-    area = squad.scenario.area
-    # the north-south survey legs of the strips, as the survey mission flies them:
-    # the width is east-west
+    with its configuration, d2caf_sitl.squad_build), as ``d2caf squad``'s world injects it."""
+    params = clearance_params(squad.scenario, lane_spacing_m)
+    area = params["area"]
     return app.inject_task(
-        "clearance",
-        (area.east_min_m + area.east_max_m) / 2.0,
-        (area.north_min_m + area.north_max_m) / 2.0,
+        params["task_type"],
+        params["east_m"],
+        params["north_m"],
         now_s=squad.sim.now_s,
-        area=TaskArea(area.width_m, area.height_m),
-        parameter=round(lane_spacing_m),
+        area=TaskArea(area["width_m"], area["length_m"]),
+        parameter=params["parameter"],
     )
 
 

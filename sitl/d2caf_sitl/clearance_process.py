@@ -22,24 +22,11 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-from d2caf_sitl.clearance import NEUTRALIZE
+from d2caf_sitl.clearance import NEUTRALIZE, clearance_params
 from d2caf_sitl.report import TASK_STATE_ORDER
 from d2caf_sitl.scenario import Scenario
 
-__all__ = ["TreeWatch", "clearance_params"]
-
-
-def clearance_params(scenario: Scenario, lane_spacing_m: float) -> dict[str, Any]:
-    """The ``tasks.inject`` parameters of the one clearance (as the simulator injects it):
-    the scenario's area, its survey legs north-south, the squad's lane spacing."""
-    area = scenario.area
-    return {
-        "task_type": "clearance",
-        "east_m": (area.east_min_m + area.east_max_m) / 2.0,
-        "north_m": (area.north_min_m + area.north_max_m) / 2.0,
-        "area": {"width_m": area.width_m, "length_m": area.height_m},
-        "parameter": round(lane_spacing_m),
-    }
+__all__ = ["TreeWatch", "can_neutralize", "clearance_params"]
 
 
 def can_neutralize(scenario: Scenario) -> bool:

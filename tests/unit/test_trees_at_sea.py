@@ -278,3 +278,32 @@ def test_cancelling_a_parent_cancels_on_every_instance_a_child_the_canceller_nev
             assert known is not None and known.state is TaskState.CANCELLED
     finally:
         again.close()
+
+
+def test_an_instance_says_when_the_children_it_hears_are_not_what_its_table_makes() -> None:
+    hub = MediumHub(IdealMedium())
+    stale = [dict(TABLE[0], cruise_speed_mps=1.0), *TABLE[1:]]
+    apps = [
+        Application.build(parse_config(document(i, workers=table), f"i{i}.yaml"),
+                          transports={"acoustic": hub.transport(i)})
+        for i, table in ((1, TABLE), (2, TABLE), (3, stale))
+    ]  # fmt: skip
+    try:
+        creator, same, other = apps
+        creator.inject_task("clearance", 1000.0, 750.0, now_s=0.0, area=TaskArea(2000.0, 1500.0),
+                            parameter=180)  # fmt: skip
+        problems: dict[int, list[str]] = {1: [], 2: [], 3: []}
+        now_s = 0.0
+        while now_s < 300.0 and not problems[3]:
+            for app in apps:
+                problems[app.id] += app.step(now_s).errors
+            now_s += 1.0
+        assert problems[1] == problems[2] == []
+        (problem,) = problems[3]
+        assert "not what this instance's worker table makes" in problem
+        assert other.tasks is not None and same.tasks is not None
+        parent = other.tasks.composite_ids()[0]
+        assert other.tasks.children(parent) == same.tasks.children(parent)  # the creator's
+    finally:
+        for app in apps:
+            app.close()
