@@ -1,11 +1,13 @@
 """A clearance mission on real processes (``d2caf squad`` of a ``mission: clearance``).
 
-The world process injects the one clearance through the gateway's operator interface; the
-instances decompose it with the squad's worker table from their configurations; the survey
-finds the mine, the reacquisition vehicle reacquires, identifies and neutralizes it. The report
-carries the task tree and the mine neutralized as ``d2caf sim`` writes them for the same
-scenario, the boxes are the simulator's, and the gateway's SQLite store holds the tree: its
-parent links and the clearance's derived state, which ``d2caf log`` shows as a tree.
+On the broker's acoustic model, then with every instance on an emulated Micro-Modem
+(``--modem micromodem``): the world process injects the one clearance through the gateway's
+operator interface; the instances decompose it with the squad's worker table from their
+configurations; the survey finds the mine, the reacquisition vehicle reacquires, identifies and
+neutralizes it. The report carries the task tree and the mine neutralized as ``d2caf sim``
+writes them for the same scenario, the boxes are the simulator's, and the gateway's SQLite
+store holds the tree: its parent links and the clearance's derived state, which ``d2caf log``
+shows as a tree. Deadlines are generous: the squad runs at 40 x on two loaded cores.
 """
 
 from __future__ import annotations
@@ -61,25 +63,34 @@ def _shape(tree: dict[str, Any]) -> tuple[str, str, float, list[str]]:
     return tree["type"], tree["state"], tree["progress_pct"], kinds
 
 
-@pytest.fixture(scope="module")
-def run(tmp_path_factory: pytest.TempPathFactory) -> tuple[subprocess.CompletedProcess[str], Path]:
+@pytest.fixture(scope="module", params=[None, "micromodem"], ids=["broker", "micromodem"])
+def run(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> tuple[subprocess.CompletedProcess[str], Path]:
+    # on the broker's acoustic model, then with every instance on an emulated Micro-Modem
     tmp_path = tmp_path_factory.mktemp("clearance")
     scenario = tmp_path / "clearance.yaml"
     scenario.write_text(yaml.safe_dump(SCENARIO, sort_keys=False), encoding="utf-8")
     command = [sys.executable, "-m", "d2caf", "squad", str(scenario), "--time-scale", "40"]
     command += ["--report", str(tmp_path / "report.json"), "--workdir", str(tmp_path / "work")]
-    done = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    command += [] if request.param is None else ["--modem", request.param]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=900)
     return done, tmp_path
 
 
+@pytest.fixture(scope="module")
+def simulated() -> dict[str, Any]:
+    squad = SquadSimulation(load_scenario(SCENARIO), options=SquadOptions(settle_s=60))
+    return squad.report(squad.run())
+
+
 def test_d2caf_squad_clears_the_area_from_one_clearance_as_the_simulator_does(
-    run: tuple[subprocess.CompletedProcess[str], Path],
+    run: tuple[subprocess.CompletedProcess[str], Path], simulated: dict[str, Any]
 ) -> None:
     done, tmp_path = run
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]  # 0: complete
     report = json.loads((tmp_path / "report.json").read_text(encoding="utf-8"))
-    simulated = SquadSimulation(load_scenario(SCENARIO), options=SquadOptions(settle_s=60))
-    sim = simulated.report(simulated.run())
+    sim = simulated
     for each in (report, sim):
         assert each["mission_complete_s"] is not None
         assert each["tasks"]["completed"] == each["tasks"]["total"] == 1 + len(KINDS)
