@@ -9,7 +9,8 @@ with no agent), every MAVLink vehicle stub (UDP), every CAN vehicle stub (python
 ``udp_multicast``), the CCL vehicle (a broker node, ``ccl-vehicle``) and the MCM world
 (:mod:`d2caf_sitl.world_process`). The instance configurations are the simulator's
 (:func:`d2caf_sitl.squad_build.instance_document`) completed for processes: a SQLite store in
-the work directory, the broker's endpoint and the start position, the adapters' connections, and
+the work directory, the squad's worker table (``workers``, which decompositions size their
+children to), the broker's endpoint and the start position, the adapters' connections, and
 an operator interface (JSON-RPC on loopback, ``allow_unauthenticated_writes``: the world process
 injects the contacts' tasks).
 

@@ -17,6 +17,11 @@ so this process reads what the instances know, over their operator interface (JS
   survey vehicle in the scenario none is injected. That moment is mission time 0 (the state's
   ``clock_zero_s``, on the squad's shared clock): the launcher runs the fault plan from it, and
   every mission time here counts from it.
+- A ``mission: clearance`` starts with the one clearance instead, injected the same way; its
+  survey boxes join the world's table when an instance lists them, a true mine identified
+  spawns a ``neutralize``, a neutralize done removes its mine, and the state carries the
+  ``task_tree`` (:mod:`d2caf_sitl.clearance_process`, as :mod:`d2caf_sitl.clearance` in the
+  simulator).
 - ``tasks.list`` of every instance: a task's state is the most advanced any instance knows; when
   every task the world created is done or cancelled the mission is complete (never while a
   task is open, one that died with its instance included).
