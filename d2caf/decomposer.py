@@ -35,6 +35,7 @@ from collections.abc import Iterable, Sequence
 
 from d2caf.agent import Agent
 from d2caf.collaborators import CollaboratorManager
+from d2caf.errors import D2cafError
 from d2caf.tasks import Task, TaskId, TaskManager, TaskState, TaskTransition
 from d2caf.tasks.decomposition import ChildSpec, Worker, derived_offset
 from d2caf.world import TASK, Event
@@ -119,7 +120,12 @@ class Decomposer:
         if parent is None or rule is None:
             self._checked.add(parent_id)
             return
-        specs = {spec.offset: spec for spec in rule.split(parent, self.workers)}
+        try:
+            specs = {spec.offset: spec for spec in rule.split(parent, self.workers)}
+        except D2cafError as exc:  # a parent this table cannot split: nothing to compare
+            self._checked.add(parent_id)
+            self._problems.append(f"{parent}: cannot compare its children: {exc}")
+            return
         heard = {
             offset: child
             for child in tasks.children(parent_id)
