@@ -10,7 +10,7 @@ HYPOTHESIS_PROFILE ?= ci
 # start first (tests/conftest.py) and idle workers steal queued tests (--dist worksteal)
 PYTEST_WORKERS ?= 6
 
-.PHONY: run test lint api bench venv clean browser fuzz
+.PHONY: run test lint api bench venv clean browser fuzz soak
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -40,8 +40,16 @@ browser:
 		echo "installing Debian's chromium for the web page test"; \
 		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium; }
 
+# the soak set (tests marked `soak`: the largest squad, full sweeps) is `make soak`; the slowest
+# 20 tests are printed at the end, so that CI's log shows where the time goes
 test: lint api browser
-	HYPOTHESIS_PROFILE=$(HYPOTHESIS_PROFILE) $(BIN)/pytest -n $(PYTEST_WORKERS) --dist worksteal -p no:cacheprovider
+	HYPOTHESIS_PROFILE=$(HYPOTHESIS_PROFILE) $(BIN)/pytest -n $(PYTEST_WORKERS) --dist worksteal \
+		-p no:cacheprovider -m "not soak" --durations=20
+
+# Long missions and full sweeps outside CI: the tests marked `soak` (tests/conftest.py).
+soak: $(STAMP)
+	HYPOTHESIS_PROFILE=$(HYPOTHESIS_PROFILE) $(BIN)/pytest -n $(PYTEST_WORKERS) --dist worksteal \
+		-p no:cacheprovider -m soak --durations=20
 
 FUZZ_EXAMPLES ?= 20000
 # Long fuzz runs outside CI (`make test` runs tests/fuzz briefly); failures are kept in .hypothesis.

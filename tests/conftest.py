@@ -49,6 +49,15 @@ settings.register_profile(
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "dev"))
 
 
+def pytest_configure(config: pytest.Config) -> None:
+    # `slow` (pyproject) still runs in CI; `soak` does not: `make test` deselects it (-m "not
+    # soak") and `make soak` runs only it. A soak test's property keeps a smaller test in the
+    # `make test` set.
+    config.addinivalue_line(
+        "markers", "soak: long missions and full sweeps, run by `make soak`, not by `make test`"
+    )
+
+
 @pytest.fixture(scope="session")
 def message_sets() -> dict[str, MessageSet]:
     """Every shipped compact message set by name (``d2caf``; ``ccl`` once its module exists)."""
