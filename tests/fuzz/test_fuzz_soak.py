@@ -1,9 +1,9 @@
 """The soak: seeded missions of the small squad with random faults, invariants checked on each.
 
-200 seeded runs under ``make fuzz`` (the ``fuzz`` hypothesis profile), 64 of them (the first
-8 of each chunk of 25, so the same spread of seeds) in the normal suite, which has the rest of
-the soak's proofs run on single missions (tests/integration/test_soak.py). Eight chunks, so
-that the xdist workers share them.
+200 seeded runs under ``make fuzz`` (the ``fuzz`` hypothesis profile), 24 of them in ``make
+test`` (every eighth seed of each chunk of 25: 1, 9, 17, 26, ..., the spread of the 200), which
+has the rest of the soak's proofs run on single missions (tests/integration/test_soak.py). Eight
+chunks, so that the xdist workers share them.
 """
 
 from __future__ import annotations
@@ -17,7 +17,9 @@ from d2caf_sitl.soak import load_soak_scenario, soak
 
 CHUNKS = 8
 SEEDS_PER_CHUNK = 25  # 200 seeds in all
-SEEDS_RUN_PER_CHUNK = SEEDS_PER_CHUNK if os.environ.get("HYPOTHESIS_PROFILE") == "fuzz" else 8
+FULL = os.environ.get("HYPOTHESIS_PROFILE") == "fuzz"
+SEEDS_RUN_PER_CHUNK = SEEDS_PER_CHUNK if FULL else 3
+SEED_STEP = 1 if FULL else 8  # make test: 3 seeds across the chunk
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +30,8 @@ def scenario() -> Scenario:
 @pytest.mark.parametrize("chunk", range(CHUNKS))
 def test_seeded_runs_with_random_faults_break_no_invariant(chunk: int, scenario: Scenario) -> None:
     first = 1 + chunk * SEEDS_PER_CHUNK
-    result = soak(range(first, first + SEEDS_RUN_PER_CHUNK), scenario=scenario)
+    seeds = [first + k * SEED_STEP for k in range(SEEDS_RUN_PER_CHUNK)]
+    result = soak(seeds, scenario=scenario)
     assert len(result.runs) == SEEDS_RUN_PER_CHUNK
     assert result.violations == [], result.summary()
     # complete, unless a task died with its instance (then it cannot be)

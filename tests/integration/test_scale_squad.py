@@ -1,5 +1,7 @@
-"""Large generated squads in the simulator: the largest the message set carries completes a
-short mission; a squad beyond it is refused when it loads, naming the limit."""
+"""Large generated squads in the simulator: a squad of 30 completes a short mission (`make test`),
+and so does the largest the message set carries, 61 vehicles and the gateway (`make soak`: it
+takes minutes); that largest squad loads with every vehicle and instance in `make test`, and a
+squad beyond it is refused when it loads, naming the limit."""
 
 from __future__ import annotations
 
@@ -11,15 +13,28 @@ from d2caf_sitl.scenario_generated import LARGEST_SQUAD, generated_scenario
 from d2caf_sitl.squad import SquadOptions, SquadSimulation
 
 
-def test_the_largest_generated_squad_runs_a_short_mission_to_completion() -> None:
+def _short_mission(vehicles: int) -> SquadSimulation:
     # little sea and few mines per vehicle: every vehicle and instance of the squad is there,
     # the mission is short
     document = generated_scenario(
-        LARGEST_SQUAD, area_per_vehicle_m2=1_000.0, mines_per_vehicle=0.02, duration_s=3600.0
+        vehicles, area_per_vehicle_m2=1_000.0, mines_per_vehicle=0.02, duration_s=3600.0
     )
     # stop a minute after the mission is complete (the default runs on 15 minutes)
-    squad = SquadSimulation(load_scenario(document), seed=1, options=SquadOptions(settle_s=60.0))
-    assert len(squad.apps) == LARGEST_SQUAD + 1  # the vehicles and the gateway
+    return SquadSimulation(load_scenario(document), seed=1, options=SquadOptions(settle_s=60.0))
+
+
+def test_the_largest_generated_squad_loads_with_every_vehicle_and_the_gateway() -> None:
+    squad = _short_mission(LARGEST_SQUAD)
+    try:
+        assert len(squad.apps) == LARGEST_SQUAD + 1  # the vehicles and the gateway
+    finally:
+        squad.close()
+
+
+@pytest.mark.parametrize("vehicles", [30, pytest.param(LARGEST_SQUAD, marks=pytest.mark.soak)])
+def test_a_large_generated_squad_runs_a_short_mission_to_completion(vehicles: int) -> None:
+    squad = _short_mission(vehicles)
+    assert len(squad.apps) == vehicles + 1  # the vehicles and the gateway
     run = squad.run()
     assert run.mission_complete_s is not None, "the mission did not complete"
     types = {record.task_type for record in run.tasks.values()}

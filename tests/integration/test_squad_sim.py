@@ -94,7 +94,7 @@ def test_the_same_scenario_and_seed_give_the_same_event_log() -> None:
     first = SquadSimulation(load_default_scenario(), seed=3)
     second = SquadSimulation(load_default_scenario(), seed=3)
     other = SquadSimulation(load_default_scenario(), seed=4)
-    logs = [squad.run(4000.0) for squad in (first, second, other)]
+    logs = [squad.run(2000.0) for squad in (first, second, other)]  # the survey, contacts
     assert len(first.sim.event_log()) > 100
     assert [r.as_tuple() for r in first.sim.event_log()] == [
         r.as_tuple() for r in second.sim.event_log()
