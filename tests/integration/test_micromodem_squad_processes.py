@@ -23,7 +23,12 @@ from d2caf_sitl.supervisor import Squad
 MISSION = Path(__file__).parents[2] / "sitl" / "d2caf_sitl" / "scenarios" / "small_mission.yaml"
 INSTANCES = ("gateway-1", "survey-1", "reacq-1", "topside")
 TIME_SCALE = 40.0
-MISSION_DEADLINE_S = 600.0  # wall seconds; the mission takes about 35 s of them at 40 x
+MISSION_DEADLINE_S = 900.0  # wall seconds; the mission takes about 35 s of them at 40 x
+# Mission time runs on the wall clock, 40 x: a restarted instance that takes a minute of wall
+# time to start on a loaded machine costs the mission 2,400 s, and the scenario's 3,600 s then
+# end it before the last identify is done. Four hours of mission leave room; the squad still
+# stops once the mission is complete and settled.
+MISSION_S = 4 * 3600.0
 
 
 def test_d2caf_squad_runs_the_small_mission_through_emulated_micromodems(tmp_path: Path) -> None:
@@ -31,6 +36,7 @@ def test_d2caf_squad_runs_the_small_mission_through_emulated_micromodems(tmp_pat
     command = [
         *[sys.executable, "-m", "d2caf", "squad", str(MISSION), "--modem", "micromodem"],
         *["--time-scale", str(TIME_SCALE), "--report", str(report_path)],
+        *["--duration", str(MISSION_S)],
         *["--workdir", str(tmp_path / "work")],
         *["--fault", "kind=restart,instance=reacq-1,at_s=300,for_s=30"],
         *["--fault", "kind=cut,vehicle=survey-1,at_s=150,for_s=60"],  # its MAVLink link

@@ -41,7 +41,7 @@ from d2caf_sitl.fault_runner import FaultRunner
 from d2caf_sitl.faults import Fault
 from d2caf_sitl.launcher import layout_squad
 from d2caf_sitl.report import ONLY_IN_PROCESSES, ONLY_IN_SIMULATOR
-from d2caf_sitl.supervisor import Squad
+from d2caf_sitl.supervisor import START_TIMEOUT_S, Squad
 
 SCENARIOS = Path(__file__).parents[2] / "sitl" / "d2caf_sitl" / "scenarios"
 SCENARIO = SCENARIOS / "small_processes.yaml"
@@ -49,6 +49,11 @@ MISSION = SCENARIOS / "small_mission.yaml"  # a survey, two mines, a reacquisiti
 TIME_SCALE = 40.0
 VEHICLES = ("reacq-a", "reacq-b")
 NODES = {"reacq-a": 1, "reacq-b": 2}  # their node ids in small_processes.yaml
+# wall seconds: a restarted instance starts as slowly as any (Python's imports on two cores
+# shared with the rest of the suite can take well over 20 s), and a loaded instance may answer
+# an RPC call late, which must not read as "it does not know the task"
+RESTART_DEADLINE_S = START_TIMEOUT_S
+SLOW_RPC_TIMEOUT_S = 30.0
 
 
 @pytest.fixture
@@ -80,9 +85,11 @@ def _worker(squad: Squad, task_id: str) -> str | None:
     return None
 
 
-def _listed(squad: Squad, instance: str, task_id: str) -> dict[str, Any] | None:
+def _listed(
+    squad: Squad, instance: str, task_id: str, *, timeout_s: float = 1.0
+) -> dict[str, Any] | None:
     """The task as ``instance`` holds it (state, vehicle, ...), if it knows it."""
-    tasks = squad.rpc(instance, "tasks.list", timeout_s=1.0) or []
+    tasks = squad.rpc(instance, "tasks.list", timeout_s=timeout_s) or []
     return next((t for t in tasks if t["id"] == task_id), None)
 
 
@@ -115,10 +122,13 @@ def test_sigkill_mid_task_then_restart_resumes_from_the_store(squad: Squad) -> N
     squad.kill(victim)  # SIGKILL: no clean close, the store is as the last commit left it
     assert squad.procs[victim].returncode == -9
     squad.restart(victim)
-    squad.wait_for(lambda: squad.rpc(victim, "instance.status") is not None, 20, "restarted")
+    squad.wait_for(
+        lambda: squad.rpc(victim, "instance.status") is not None, RESTART_DEADLINE_S, "restarted"
+    )
     # it knows the task from its own store at once, before anyone tells it again
-    assert squad.task_states(task_id)[victim] in ("claimed", "active", "done")
-    squad.wait_for(lambda: _done_by_a_vehicle(squad, task_id), 90, f"{task_id} done after restart")
+    known = _listed(squad, victim, task_id, timeout_s=SLOW_RPC_TIMEOUT_S)
+    assert known is not None and known["state"] in ("claimed", "active", "done"), known
+    squad.wait_for(lambda: _done_by_a_vehicle(squad, task_id), 180, f"{task_id} done after restart")
     assert set(squad.dead) <= {victim}  # nothing else died
 
 
@@ -127,7 +137,7 @@ def test_partition_at_the_broker_then_heal_converges(squad: Squad) -> None:
     assert state["partition"] == [[3, 4], [1, 2]]
     task_id = _inject(squad, 120.0, 60.0)
     # two TDMA cycles and more: the topside's half hears it, the vehicles' half does not
-    squad.wait_for(lambda: squad.task_states(task_id)["gateway-1"] is not None, 20, "gateway")
+    squad.wait_for(lambda: squad.task_states(task_id)["gateway-1"] is not None, 60, "gateway")
     assert all(squad.task_states(task_id)[v] is None for v in VEHICLES)
     assert squad.broker({"stats": True})["faults"]["partitioned"] > 0
     squad.heal()
