@@ -338,12 +338,19 @@ class WorldProcess:
         for task_id, states in known.items():
             if task_id in self.states:
                 self.states[task_id] = most_advanced([self.states[task_id], *states])
-        # done, but its vehicle's done phase fell between two polls (or its instance died):
-        # classify it where the vehicle was last seen on it, before the mission can be complete
+        # done, but its vehicle's done phase fell between two polls (or its instance died, or
+        # this process, starved on a loaded machine, never saw it on the task): classify it
+        # before the mission can be complete, at the contact, where a reacquire ends with its
+        # dwell (d2caf.plans); where the vehicle was last seen on it may be on the way there
         for task_id, task in list(self.tasks.items()):  # a classification may add a task
-            seen = self._last_on_task.get(task_id)
-            if self.states[task_id] == "done" and task["done_s"] is None and seen is not None:
-                self._finished(*seen[:2], task_id, position=seen[2])
+            if self.states[task_id] != "done" or task["done_s"] is not None:
+                continue
+            mission = (str(self.plan["mission_instance"]), "", (0.0, 0.0, 0.0))
+            instance, vehicle, where = self._last_on_task.get(task_id, mission)
+            contact = next((c for c in self.contacts if c.id == task["contact"]), None)
+            if contact is not None:
+                where = (contact.east_m, contact.north_m, where[2])
+            self._finished(instance, vehicle, task_id, position=where)
         if (
             self.mission_complete_s is None
             and self.tasks

@@ -2,7 +2,9 @@
 
 The instances are stand-ins for their JSON-RPC clients (no process, no socket): an instance is up
 or down as the test says. A task the world cannot inject anywhere waits and goes in at a later
-poll; the mission is not complete while it waits; mission time starts at the mission's start.
+poll; the mission is not complete while it waits; mission time starts at the mission's start. A
+reacquisition done while the world did not see its end (a poll missed, or the world starved on
+a loaded machine) is classified at its contact, not where the vehicle was last seen on the way.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import pytest
 
 from d2caf.errors import TransportError
 from d2caf_sitl import world_process
+from d2caf_sitl.mcm_world import Contact
 from d2caf_sitl.world_process import WorldProcess
 
 MISSION = Path(__file__).parents[2] / "sitl" / "d2caf_sitl" / "scenarios" / "small_mission.yaml"
@@ -25,6 +28,7 @@ class _Instances:
     def __init__(self) -> None:
         self.up: set[str] = set()
         self.injected: dict[str, list[dict[str, Any]]] = {}
+        self.listed: list[dict[str, Any]] = []  # more tasks every instance up lists
 
 
 def _client_class(instances: _Instances) -> type:
@@ -45,7 +49,7 @@ def _client_class(instances: _Instances) -> type:
                     for i, (name, tasks) in enumerate(instances.injected.items())
                     if name in instances.up
                     for j in range(len(tasks))
-                ]
+                ] + instances.listed
             return {"agents": []}  # instance.status
 
         def close(self) -> None:
@@ -112,3 +116,25 @@ def test_the_operator_instance_takes_the_survey_when_it_answers(
     assert [t["task_type"] for t in instances.injected["gateway-1"]] == ["survey"]
     assert "topside" not in instances.injected
     assert world.state()["waiting_injections"] == 0
+
+
+@pytest.mark.parametrize("last_seen", [(0.0, 100.0, 0.0), None], ids=["on-the-way", "never"])
+def test_a_reacquisition_done_unseen_is_classified_at_its_contact(
+    tmp_path: Path, instances: _Instances, last_seen: tuple[float, float, float] | None
+) -> None:
+    instances.up.update({"gateway-1", "survey-1", "topside"})
+    world = _world(tmp_path)
+    mine = next(obj for obj in world.world.objects if obj.is_mine)  # small_mission: p_correct 1
+    contact = Contact(1, mine.east_m + 2.0, mine.north_m, mine.id, 100.0)
+    world.contacts.append(contact)
+    world._record("9/0", "reacquire", contact)
+    if last_seen is not None:  # far from the mine: its dwell fell between two polls
+        world._last_on_task["9/0"] = ("survey-1", "reacq-1", last_seen)
+    instances.listed.append({"id": "9/0", "state": "done"})
+    world.poll()
+    identifies = [
+        t for ts in instances.injected.values() for t in ts if t["task_type"] == "identify"
+    ]
+    assert len(identifies) == 1, instances.injected
+    assert (identifies[0]["east_m"], identifies[0]["north_m"]) == (contact.east_m, contact.north_m)
+    assert world.state()["mission_complete_s"] is None  # the identify is open
