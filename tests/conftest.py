@@ -64,21 +64,25 @@ def message_sets() -> dict[str, MessageSet]:
     return registered_message_sets()
 
 
-# Files whose tests run for minutes of wall time (processes on the wall clock, whole missions):
-# started first, so that xdist's workers do not end the run waiting on one of them alone.
+# Files whose tests run for minutes of wall time (processes on the wall clock, whole missions,
+# long property runs), longest test first (`make test`'s --durations): started first, so that
+# xdist's workers do not end the run waiting on one of them alone.
 _LONG_RUNNING_FILES = (
-    "test_scale_squad.py",
     "test_examples.py",
+    "test_sweep.py",
+    "test_scale_squad.py",
+    "test_squad_sim.py",
     "test_micromodem_squad_processes.py",
     "test_squad_processes.py",
-    "test_sweep.py",
-    "test_fuzz_soak.py",
-    "test_golden_runs.py",
-    "test_wheel.py",
     "test_allocation_restart.py",
+    "test_prediction_cache.py",
+    "test_waterspace_sim.py",
+    "test_golden_runs.py",
+    "test_scenario_bounds.py",
+    "test_fuzz_soak.py",
+    "test_wheel.py",
     "test_squad_signals.py",
     "test_world_sigkill.py",
-    "test_squad_sim.py",
     "test_fault_runner.py",
     "test_mavlink_vehicle.py",
     "test_micromodem_pyacomms.py",

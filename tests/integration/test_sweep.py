@@ -8,7 +8,7 @@ import socket
 import sqlite3
 import subprocess
 import sys
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -57,34 +57,73 @@ def _direct(scenario: Mapping[str, Any], seed: int, allocator: str) -> dict[str,
     return _without_wall_time(squad.report(squad.run()))
 
 
+def _every_report_is_the_d2caf_sim_one(
+    tmp_path: Path, runs: Sequence[Any], recorded: Mapping[str, Any]
+) -> None:
+    """Every recorded report is the one `d2caf sim` gives for the same scenario and seed."""
+    # the first through the command line, from a scenario file; all of them through its
+    # function (run_sim), two at a time in fresh processes that never saw Dask
+    run0 = runs[0]
+    scenario_file = tmp_path / "scenario.yaml"
+    scenario_file.write_text(yaml.safe_dump(dict(run0.scenario)), encoding="utf-8")
+    report_file = tmp_path / "report.json"
+    argv = ["sim", str(scenario_file), "--seed", str(run0.seed), "--quiet"]
+    main([*argv, "--allocator", run0.allocator, "--report", str(report_file)])
+    assert _without_wall_time(recorded[run0.run_id].report or {}) == _without_wall_time(
+        json.loads(report_file.read_text())
+    )
+    files = []
+    for index, run in enumerate(runs):
+        files.append(tmp_path / f"scenario-{index}.yaml")
+        files[-1].write_text(yaml.safe_dump(dict(run.scenario)), encoding="utf-8")
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=2, mp_context=context) as pool:
+        direct = [
+            pool.submit(run_sim, str(f), seed=r.seed, allocator=r.allocator, quiet=True)
+            for f, r in zip(files, runs, strict=True)
+        ]
+        for run, future in zip(runs, direct, strict=True):
+            row = recorded[run.run_id]
+            assert row.report is not None and row.seed == run.seed
+            assert row.report["seed"] == run.seed and row.report["allocator"] == run.allocator
+            expected = _without_wall_time(future.result())
+            assert _without_wall_time(row.report) == expected, (run.point, run.seed)
+
+
+# 2 seeds a point in `make test` (8 runs), the full 5 (20 runs) in `make soak`
+@pytest.mark.parametrize("seeds", [2, pytest.param(5, marks=pytest.mark.soak)])
 def test_a_local_sweep_is_interrupted_resumed_and_every_report_is_the_d2caf_sim_one(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], seeds: int
 ) -> None:
     path = _sweep_file(
         tmp_path,
         "local",
         parameters={"frame_loss": [0.0, 0.3]},
         allocators=["lalliance", "auction"],
-        seeds=5,
+        seeds=seeds,
     )
     sweep = load_sweep(path)
-    assert len(sweep.runs) == 20 and len({r.run_id for r in sweep.runs}) == 20
+    total = 4 * seeds  # 2 frame losses x 2 allocators
+    assert len(sweep.runs) == total and len({r.run_id for r in sweep.runs}) == total
     assert set(sweep.varied) == {"frame_loss", "allocator"}
     out = tmp_path / "out"
 
-    # interrupted after 7 runs: those are in the database, the rest is not
-    first = execute_sweep(sweep, out, workers=2, max_runs=7, quiet=True)
-    assert (first.recorded, first.submitted, first.stopped) == (7, 20, True)
-    assert len(_rows(out)) == 7
+    # interrupted part-way: the runs done are in the database, the rest is not
+    interrupted = total // 2 - 1
+    first = execute_sweep(sweep, out, workers=2, max_runs=interrupted, quiet=True)
+    assert (first.recorded, first.submitted, first.stopped) == (interrupted, total, True)
+    assert len(_rows(out)) == interrupted
 
     # without --resume the command refuses to mix two sweeps' results
     assert main(["sweep", str(path), "--out", str(out), "--quiet"]) == 1
     assert "--resume" in capsys.readouterr().err
 
-    # resumed on the command line: only the 13 runs left are run
+    # resumed on the command line: only the runs left are run
     assert main(["sweep", str(path), "--out", str(out), "--workers", "2", "--resume"]) == 0
     printed = capsys.readouterr().out
-    assert "13 runs this time (7 recorded before), 20/20 recorded, 0 failed" in printed
+    left = total - interrupted
+    expected = f"{left} runs this time ({interrupted} recorded before), {total}/{total} recorded"
+    assert f"{expected}, 0 failed" in printed
     rows = _rows(out)
     assert sorted(r[0] for r in rows) == sorted(r.run_id for r in sweep.runs)
     assert all(status == "ok" and attempts == 1 for _, _, status, attempts in rows)
@@ -95,33 +134,7 @@ def test_a_local_sweep_is_interrupted_resumed_and_every_report_is_the_d2caf_sim_
         recorded = {row.run_id: row for row in store.rows()}
     finally:
         store.close()
-    # the first through the command line, from a scenario file; all of them through its
-    # function (run_sim), two at a time in fresh processes that never saw Dask
-    run0 = sweep.runs[0]
-    scenario_file = tmp_path / "scenario.yaml"
-    scenario_file.write_text(yaml.safe_dump(dict(run0.scenario)), encoding="utf-8")
-    report_file = tmp_path / "report.json"
-    argv = ["sim", str(scenario_file), "--seed", str(run0.seed), "--quiet"]
-    main([*argv, "--allocator", run0.allocator, "--report", str(report_file)])
-    assert _without_wall_time(recorded[run0.run_id].report or {}) == _without_wall_time(
-        json.loads(report_file.read_text())
-    )
-    files = []
-    for index, run in enumerate(sweep.runs):
-        files.append(tmp_path / f"scenario-{index}.yaml")
-        files[-1].write_text(yaml.safe_dump(dict(run.scenario)), encoding="utf-8")
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=2, mp_context=context) as pool:
-        direct = [
-            pool.submit(run_sim, str(f), seed=r.seed, allocator=r.allocator, quiet=True)
-            for f, r in zip(files, sweep.runs, strict=True)
-        ]
-        for run, future in zip(sweep.runs, direct, strict=True):
-            row = recorded[run.run_id]
-            assert row.report is not None and row.seed == run.seed
-            assert row.report["seed"] == run.seed and row.report["allocator"] == run.allocator
-            expected = _without_wall_time(future.result())
-            assert _without_wall_time(row.report) == expected, (run.point, run.seed)
+    _every_report_is_the_d2caf_sim_one(tmp_path, sweep.runs, recorded)
 
     # the seeds differ: within a point, no two runs are the same run
     for point_id in {r.point_id for r in sweep.runs}:
@@ -130,12 +143,12 @@ def test_a_local_sweep_is_interrupted_resumed_and_every_report_is_the_d2caf_sim_
             for r in sweep.runs
             if r.point_id == point_id
         }
-        assert len(digests) == 5
+        assert len(digests) == seeds
 
     # the results: the table names every point, the summary and the plot are written
     assert "lalliance" in printed and "auction" in printed and "oracle gap" in printed
     summary = json.loads((out / "summary.json").read_text())
-    assert len(summary) == 4 and all(point["runs"] == 5 for point in summary)
+    assert len(summary) == 4 and all(point["runs"] == seeds for point in summary)
     for point in summary:
         makespans = [
             recorded[r.run_id].report["mission_complete_s"]  # type: ignore[index]
