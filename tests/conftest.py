@@ -49,27 +49,40 @@ settings.register_profile(
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "dev"))
 
 
+def pytest_configure(config: pytest.Config) -> None:
+    # `slow` (pyproject) still runs in CI; `soak` does not: `make test` deselects it (-m "not
+    # soak") and `make soak` runs only it. A soak test's property keeps a smaller test in the
+    # `make test` set.
+    config.addinivalue_line(
+        "markers", "soak: long missions and full sweeps, run by `make soak`, not by `make test`"
+    )
+
+
 @pytest.fixture(scope="session")
 def message_sets() -> dict[str, MessageSet]:
     """Every shipped compact message set by name (``d2caf``; ``ccl`` once its module exists)."""
     return registered_message_sets()
 
 
-# Files whose tests run for minutes of wall time (processes on the wall clock, whole missions):
-# started first, so that xdist's workers do not end the run waiting on one of them alone.
+# Files whose tests run for minutes of wall time (processes on the wall clock, whole missions,
+# long property runs), longest test first (`make test`'s --durations): started first, so that
+# xdist's workers do not end the run waiting on one of them alone.
 _LONG_RUNNING_FILES = (
-    "test_scale_squad.py",
     "test_examples.py",
+    "test_sweep.py",
+    "test_scale_squad.py",
+    "test_squad_sim.py",
     "test_micromodem_squad_processes.py",
     "test_squad_processes.py",
-    "test_sweep.py",
-    "test_fuzz_soak.py",
-    "test_golden_runs.py",
-    "test_wheel.py",
     "test_allocation_restart.py",
+    "test_prediction_cache.py",
+    "test_waterspace_sim.py",
+    "test_golden_runs.py",
+    "test_scenario_bounds.py",
+    "test_fuzz_soak.py",
+    "test_wheel.py",
     "test_squad_signals.py",
     "test_world_sigkill.py",
-    "test_squad_sim.py",
     "test_fault_runner.py",
     "test_mavlink_vehicle.py",
     "test_micromodem_pyacomms.py",
