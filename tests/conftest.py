@@ -73,6 +73,7 @@ _LONG_RUNNING_FILES = (
     "test_scale_squad.py",
     "test_squad_sim.py",
     "test_micromodem_squad_processes.py",
+    "test_clearance_processes.py",
     "test_squad_processes.py",
     "test_allocation_restart.py",
     "test_prediction_cache.py",
