@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import enum
 from abc import ABC, abstractmethod
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -162,6 +162,41 @@ class VehicleAdapter(ABC):
     def reattach(self, task: Task, now_s: float) -> bool:
         """After a restart: is the vehicle still on ``task``? (default: trust it is)."""
         return True
+
+    def predict_folded(
+        self, primary: Task, secondaries: Sequence[Task], now_s: float
+    ) -> Prediction:
+        """The cost of the running ``primary`` with ``secondaries`` folded in (parallel
+        execution, :mod:`d2caf.agent_tasks`): the duration is until the last secondary is done.
+
+        The default costs the combined plan with the shared geometry (:func:`d2caf.plans.
+        predict_folded`) and the adapter's ``performance`` and ``plan_params`` (or ``plan``):
+        what is left of the primary (its ``remaining_s``, else its prediction scaled by the
+        progress), then each secondary's plan from where the one before ends."""
+        from d2caf.plans import (
+            PerformanceModel,
+            PlanParams,
+            predict_folded,
+        )  # plans imports this module
+
+        model = getattr(self, "performance", None)
+        model = model if isinstance(model, PerformanceModel) else PerformanceModel()
+        params = next(
+            (
+                p
+                for p in (getattr(self, "plan_params", None), getattr(self, "plan", None))
+                if isinstance(p, PlanParams)
+            ),
+            PlanParams(),
+        )
+        left_s = self._progress.remaining_s
+        if self._progress.task_id != primary.id or left_s is None:
+            whole = self.predict(primary, now_s)
+            if not whole.feasible:
+                return whole
+            done = self._progress.progress_pct if self._progress.task_id == primary.id else 0.0
+            left_s = whole.duration_s * max(0.0, 1.0 - done / 100.0)
+        return predict_folded(left_s, primary, secondaries, model, params)
 
     # -- the generic work ------------------------------------------------------------------------
     @property

@@ -5,6 +5,8 @@ vehicle's ``d2caf.Status`` every ``status_period_s``, turns what the adapter rep
 progress into task transitions (start, progress, done, failed) for the squad, and executes the
 tasks its allocator chooses. An agent may run on the vehicle, or on a gateway for a vehicle it
 tasks through the vehicle's own command link (detached mode): the agent does not care which.
+With parallel execution on, it may hold compatible tasks beside the one the vehicle runs, flown
+when that one ends (:mod:`d2caf.agent_tasks`).
 """
 
 from __future__ import annotations
@@ -12,10 +14,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from d2caf.adapter import TaskPhase, TaskProgress, VehicleAdapter
+from d2caf.adapter import Prediction, TaskPhase, TaskProgress, VehicleAdapter
+from d2caf.agent_tasks import fold_problem, held_secondaries
 from d2caf.errors import AdapterError, D2cafError
 from d2caf.tasks import (
     FailReason,
+    Task,
     TaskDictionary,
     TaskId,
     TaskManager,
@@ -50,6 +54,7 @@ class Agent:
         *,
         status_period_s: float = 60.0,
         progress_step_pct: float = 50.0,
+        parallel: bool = False,
     ) -> None:
         self.name = name
         self.vehicle_id = vehicle_id
@@ -62,6 +67,10 @@ class Agent:
         self._last_status_s: float | None = None
         self._reported: TaskProgress = TaskProgress()
         self._resumed = False
+        self.parallel = parallel
+        """Whether the agent may hold tasks beside the one its vehicle runs."""
+        self.secondaries: list[TaskId] = []
+        """Tasks held beside the running one, in the order the vehicle will fly them."""
 
     def capability_bits(self, now_s: float) -> int:
         names = [name for name in self.adapter.capabilities(now_s) if name in self.dictionary.names]
@@ -84,6 +93,68 @@ class Agent:
         self._reported = self.adapter.progress
         return [claim, start]
 
+    def held(self, tasks: TaskManager) -> list[Task]:
+        """The tasks the agent holds: the one its vehicle runs first, then the secondaries."""
+        progress = self.adapter.progress
+        ids = [progress.task_id] if self.adapter.busy and progress.task_id is not None else []
+        held = [tasks.get(task_id) for task_id in [*ids, *self.secondaries]]
+        return [task for task in held if task is not None]
+
+    def predict_fold(self, task: Task, tasks: TaskManager, now_s: float) -> Prediction:
+        """The combined plan if ``task`` joined the held ones (infeasible, with the reason,
+        when the agent may not hold it)."""
+        held = self.held(tasks)
+        problem = fold_problem(
+            self.dictionary,
+            task,
+            held,
+            self.adapter.capabilities(now_s),
+            vehicle_id=self.vehicle_id,
+        )
+        if not self.parallel:
+            problem = "parallel execution is off"
+        if problem:
+            return Prediction(False, reason=problem)
+        return self.adapter.predict_folded(held[0], [*held[1:], task], now_s)
+
+    def fold(self, task_id: TaskId, tasks: TaskManager, now_s: float) -> list[TaskTransition]:
+        """Hold a task beside the running one (the allocator's decision): claim and start it,
+        announcing when the combined plan has it done; the vehicle flies it when the tasks
+        before it end. ``AdapterError`` when the agent may not hold it."""
+        task = tasks.get(task_id)
+        if task is None:
+            raise AdapterError(f"{self.name}: no task {task_id}")
+        combined = self.predict_fold(task, tasks, now_s)
+        if not combined.feasible:
+            raise AdapterError(f"{self.name}: cannot hold {task_id}: {combined.reason}")
+        claim = tasks.claim(
+            task_id, now_s=now_s, vehicle=self.vehicle_id, remaining_s=combined.duration_s
+        )
+        start = tasks.start(task_id, now_s=now_s, vehicle=self.vehicle_id)
+        self.secondaries.append(task_id)
+        return [claim, start]
+
+    def _next_secondary(self, tasks: TaskManager, now_s: float, out: AgentStep) -> None:
+        """The running task ended: the vehicle flies the next secondary still held."""
+        self.secondaries = held_secondaries(self.secondaries, tasks, vehicle_id=self.vehicle_id)
+        if self.adapter.busy or not self.secondaries:
+            return
+        task_id = self.secondaries.pop(0)
+        task = tasks.get(task_id)
+        if task is None:
+            return
+        try:
+            self.adapter.execute(task, now_s)
+        except D2cafError as exc:
+            out.errors.append(f"{self.name}: task {task_id}: {exc}")
+            out.transitions.append(
+                tasks.fail(
+                    task_id, reason=FailReason.VEHICLE_FAULT, now_s=now_s, vehicle=self.vehicle_id
+                )
+            )
+            return
+        self._reported = self.adapter.progress
+
     def stop(self, now_s: float, *, reason: str) -> None:
         """Stop the vehicle's task on the allocator's word (yield, give up): the task's
         transition was made by the allocation, so the stop is not reported again."""
@@ -102,6 +173,8 @@ class Agent:
                 out.transitions.extend(self._report(progress, tasks, now_s))
             except D2cafError as exc:
                 out.errors.append(f"{self.name}: task {progress.task_id}: {exc}")
+        if tasks is not None and self.secondaries:
+            self._next_secondary(tasks, now_s, out)
         due = self._last_status_s is None or now_s - self._last_status_s >= self.status_period_s
         status = self.status_message(now_s, squad_size, tasks)
         if due and status is not None:
@@ -119,6 +192,8 @@ class Agent:
             for task in tasks.tasks.by_state(TaskState.ACTIVE)
             if task.vehicle == self.vehicle_id
         ]
+        if self.parallel:  # the others were held beside it: flown after it, as before
+            self.secondaries = [task.id for task in held[1:]]
         for task in held[:1]:
             try:
                 self.adapter.resume(

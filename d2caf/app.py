@@ -162,6 +162,7 @@ class Application:
                         adapter,
                         dictionary,
                         status_period_s=config.status_period_s,
+                        parallel=config.parallel,
                     )
                 )
             app = cls(

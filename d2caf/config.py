@@ -27,7 +27,8 @@ Shape (every section but ``instance`` is optional)::
         min_frame_interval_s: 3.2
     collaborators: {stale_after_s: 300, lost_after_s: 1200}
     coalition: {sync_period_s: 30, consensus_window_s: 120, member_timeout_s: 900, max_sync_s: 1800}
-    allocator: {kind: lalliance, period_s: 10, ...}  # period_s: how often each agent decides
+    allocator: {kind: lalliance, period_s: 10, parallel: false, ...}  # period_s: how often each
+    #   agent decides; parallel: agents hold tasks of concurrent types at once (d2caf.agent_tasks)
     agents: [{name: auv, vehicle_id: 3, adapter: {kind: mavlink, url: "udpin:0.0.0.0:14550"}}]
     rpc: {bind: "tcp://127.0.0.1:5580", pub: "tcp://127.0.0.1:5581", max_message_bytes: 65536}
     # any address but loopback needs CURVE keys (``d2caf keys NAME``):
@@ -53,7 +54,7 @@ from d2caf.endpoints import endpoint_host, endpoint_is_local
 from d2caf.errors import ConfigError
 from d2caf.plugins import PluginRegistry
 from d2caf.plugins import registry as default_plugins
-from d2caf.validation import Choice, Duration, Integer, Node, Text, show
+from d2caf.validation import Boolean, Choice, Duration, Integer, Node, Text, show
 from d2caf.waterspace import WaterspaceSettings
 from d2caf.waterspace_config import read_waterspace
 from d2caf.yamlfile import read_yaml
@@ -138,6 +139,9 @@ class InstanceConfig:
     status_period_s: float = 60.0
     allocation_period_s: float = 10.0
     """How often each agent's allocator decides (``allocator.period_s``)."""
+    parallel: bool = False
+    """Parallel execution (``allocator.parallel``): agents may hold tasks of concurrent types
+    beside the one their vehicle runs (:mod:`d2caf.agent_tasks`)."""
     waterspace: WaterspaceSettings | None = None
     """Waterspace management and no-go zones (``d2caf.waterspace_config``); None: none."""
 
@@ -175,11 +179,14 @@ def parse_config(
     streams = read_streams(root["streams"], plugins, message_sets, environ)
     collaborators = _collaborators(root["collaborators"])
     coalition = _coalition(root["coalition"])
-    allocator = read_plugin_ref(root["allocator"], "allocators", plugins, reserved={"period_s"})
+    allocator = read_plugin_ref(
+        root["allocator"], "allocators", plugins, reserved={"period_s", "parallel"}
+    )
     allocator_node = root["allocator"]
-    period_s = 10.0
+    period_s, parallel = 10.0, False
     if isinstance(allocator_node.value, Mapping):  # (a bare key is a plugin entry too)
         period_s = allocator_node["period_s"].read(Duration(), default=period_s)
+        parallel = allocator_node["parallel"].read(Boolean(), default=False)
     agents = _agents(root["agents"], plugins, instance_id)
     if agents and not dictionary_node.given:
         dictionary_node.fail("missing: an instance with agents needs one")
@@ -202,6 +209,7 @@ def parse_config(
         rpc=rpc,
         status_period_s=status_period_s,
         allocation_period_s=period_s,
+        parallel=parallel,
         waterspace=waterspace,
     )
 

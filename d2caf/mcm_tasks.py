@@ -11,6 +11,10 @@ into one ``survey`` box per survey vehicle, with whole lanes in proportion to th
 cruise speeds (so they finish together), and adopts the reacquire, identify and neutralize tasks
 that its contacts spawn inside its area. No vehicle does a clearance itself.
 
+``reacquire`` and ``identify`` are concurrent: a reacquisition vehicle that can identify may hold
+an identify beside the reacquire it runs, and its plan ends with the identify's hold (no second
+trip out to the contact later, and no teammate sent for it).
+
 ==========  ========  ==============  ==========  ====================  ==================================
 type        code      capability bit  geometry    parameter             spawns on success
 ==========  ========  ==============  ==========  ====================  ==================================
@@ -58,6 +62,7 @@ MCM_TASKS = TaskDictionary(
             parameter="contact id",
             spawns=(Spawn("identify", when=MINE_LIKE),),
             description="go to a contact, inspect it with a short-range sensor, classify it",
+            concurrent=frozenset({"identify"}),
         ),
         TaskType(
             "identify",
@@ -67,6 +72,7 @@ MCM_TASKS = TaskDictionary(
             parameter="contact id",
             spawns=(Spawn("neutralize", when=MINE, needs_capable_vehicle=True),),
             description="identify a mine-like contact (optical or acoustic camera)",
+            concurrent=frozenset({"reacquire"}),
         ),
         TaskType(
             "neutralize",

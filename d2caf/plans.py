@@ -17,7 +17,8 @@ from __future__ import annotations
 import functools
 import itertools
 import math
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 from d2caf.adapter import Prediction
@@ -31,7 +32,9 @@ __all__ = [
     "PlanParams",
     "Waypoint",
     "path_length_m",
+    "plan_end",
     "plan_task",
+    "predict_folded",
     "predict_plan",
     "predict_task",
     "survey_legs",
@@ -213,6 +216,39 @@ def _make_plan(
     if task_type in holds:
         return [Waypoint(east_m, north_m, depth, hold_s=holds[task_type])]
     raise UsageError(f"no plan for task type {task_type!r}")
+
+
+def plan_end(task: Task, params: PlanParams = PlanParams()) -> tuple[float, float]:
+    """Where the vehicle is (east, north) when it has flown the task's plan."""
+    points = _plan_of(task, replace(params, avoid=None)).points
+    return (task.east_m, task.north_m) if not points else (points[-1].east_m, points[-1].north_m)
+
+
+def predict_folded(
+    primary_left_s: float,
+    primary: Task,
+    secondaries: Sequence[Task],
+    model: PerformanceModel,
+    params: PlanParams = PlanParams(),
+    *,
+    energy_left_wh: float | None = None,
+) -> Prediction:
+    """The combined plan of a primary task with secondaries folded in: what is left of the
+    primary (``primary_left_s``), then each secondary's plan from where the one before ends.
+    Its duration is when the last secondary is done; its energy that of the folded part."""
+    duration_s, energy_wh = primary_left_s, 0.0
+    start = plan_end(primary, params)
+    for task in secondaries:
+        part = predict_task(task, start, model, params)
+        if not part.feasible:
+            return part
+        duration_s += part.duration_s
+        energy_wh += part.energy_wh
+        start = plan_end(task, params)
+    if energy_left_wh is not None and energy_wh > energy_left_wh * 0.9:
+        reason = f"the folded plan needs {energy_wh:.0f} Wh, {energy_left_wh:.0f} Wh left"
+        return Prediction(False, duration_s, energy_wh, reason=reason)
+    return Prediction(True, duration_s=duration_s, energy_wh=energy_wh)
 
 
 def path_length_m(start: tuple[float, float], plan: list[Waypoint]) -> float:

@@ -232,6 +232,9 @@ class AllocationView:
     capabilities: frozenset[str]
     own_position: tuple[float, float] | None = None
     estimate: Estimator | None = None
+    concurrent: Callable[[str, str], bool] | None = None
+    """Whether a vehicle may hold tasks of two types at once (the dictionary's declaration,
+    :meth:`d2caf.tasks.TaskDictionary.concurrent`); None: never."""
 
     def __post_init__(self) -> None:
         if not (is_finite(self.announcement_period_s) and self.announcement_period_s > 0):
@@ -265,6 +268,8 @@ class DecisionKind(enum.StrEnum):
     """Stop the task: a teammate has it (lost claim, acquiescence to a teammate)."""
     GIVE_UP = "give_up"
     """Stop the task: it takes too long (λ); it is left abandoned for anyone to reopen."""
+    FOLD = "fold"
+    """Hold the task beside the running one (parallel execution, d2caf.allocation.parallel)."""
 
 
 @dataclass(frozen=True)
@@ -331,6 +336,14 @@ class Allocator(ABC):
         :attr:`message_keys`. The default sends none."""
         del now_s
         return []
+
+    def fold(self, view: AllocationView, combined: Mapping[TaskId, Prediction]) -> list[Decision]:
+        """While the vehicle runs a task: the tasks to hold beside it, of those ``combined``
+        offers with their combined plans (d2caf.allocation.parallel; default: one done sooner
+        than by any teammate)."""
+        from d2caf.allocation.parallel import fold_decisions  # it imports this module
+
+        return [self._log(view.now_s, d) for d in fold_decisions(view, combined)]
 
     def _log(self, now_s: float, decision: Decision) -> Decision:
         self.trace.event(now_s, decision.task_id, str(decision.kind), decision.reason)

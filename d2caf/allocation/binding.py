@@ -22,6 +22,7 @@ from d2caf.allocation.base import (
     prepare,
     teammates_from,
 )
+from d2caf.allocation.parallel import offer_folds
 from d2caf.allocation.prediction_cache import PredictionCache
 from d2caf.collaborators import CollaboratorManager
 from d2caf.errors import D2cafError
@@ -148,6 +149,7 @@ class AgentAllocation:
             capabilities=capabilities,
             own_position=None if status is None else (status.east_m, status.north_m),
             estimate=self.predictions.estimator(models, capabilities=capability_map),
+            concurrent=self.dictionary.concurrent if self.agent.parallel else None,
         )
 
     def step(
@@ -166,7 +168,9 @@ class AgentAllocation:
                 running = self.agent.adapter.progress.task_id
                 decisions = self.waterspace.yields(self.agent.vehicle_id, running, now_s)
             if not decisions:
-                decisions = self.allocator.decide(self.view(tasks, collaborators, now_s))
+                view = self.view(tasks, collaborators, now_s)
+                decisions = self.allocator.decide(view)
+                decisions += offer_folds(self.allocator, self.agent, view, tasks, decisions)
         except D2cafError as exc:
             out.errors.append(f"{self.agent.name}: allocator: {exc}")
             return out
@@ -179,6 +183,8 @@ class AgentAllocation:
                 )
                 if decision.kind is DecisionKind.START:
                     out.transitions.extend(self.agent.execute(decision.task_id, tasks, now_s))
+                elif decision.kind is DecisionKind.FOLD:
+                    out.transitions.extend(self.agent.fold(decision.task_id, tasks, now_s))
                 else:
                     self.agent.stop(now_s, reason=f"{decision.kind}: {decision.reason}")
             except D2cafError as exc:

@@ -13,6 +13,7 @@ import math
 from collections.abc import Iterable, Mapping, Set
 
 from d2caf.allocation.base import HELD_STATES, AllocationView, Teammate, needs_doing
+from d2caf.allocation.parallel import held_beside
 from d2caf.allocation.planning import PlanVehicle, plan_routes
 from d2caf.errors import UsageError
 from d2caf.tasks import Task, TaskId
@@ -136,7 +137,12 @@ def heard_on_tasks(
         holder = mates.get(k)
         status_s = holder.status_s if holder is not None else None
         heard = heard_by.setdefault(k, {})
-        if task.id in heard or status_s is None or task.updated_s >= status_s:
+        if (
+            task.id in heard
+            or status_s is None
+            or task.updated_s >= status_s
+            or held_beside(view, tasks, holder, task)
+        ):
             last_s = max(task.updated_s, holder.last_heard_s if holder else -math.inf)
             heard[task.id] = max(heard.get(task.id, -math.inf), last_s)
     return heard_by

@@ -47,6 +47,9 @@ class TaskType:
     this type now; ``parameter``/``parameter_unit`` say what the one integer parameter means
     (None: the type takes none). ``decomposition`` makes the type composite: a task of it is
     done through its children (:mod:`d2caf.tasks.decomposition`), never by one vehicle.
+    ``concurrent`` names the types a vehicle may hold at the same time as one of this type (its
+    plan then folds them in, :mod:`d2caf.agent_tasks`); the relation must be declared on both
+    sides.
     """
 
     name: str
@@ -58,6 +61,7 @@ class TaskType:
     spawns: tuple[Spawn, ...] = ()
     description: str = ""
     decomposition: Decomposition | None = None
+    concurrent: frozenset[str] = frozenset()
 
     @property
     def capability_mask(self) -> int:
@@ -102,6 +106,30 @@ class TaskDictionary:
 
         for task_type in self._by_name.values():
             self._check_decomposition(task_type)
+            self._check_concurrent(task_type)
+
+    def _check_concurrent(self, task_type: TaskType) -> None:
+        where = f"task dictionary {self.name!r}, type {task_type.name!r}"
+        unknown = sorted(set(task_type.concurrent) - set(self._by_name))
+        if unknown:
+            raise PluginError(
+                f"{where}: declares concurrent unknown types {', '.join(unknown)}; "
+                f"known: {', '.join(self._by_name)}"
+            )
+        for name in sorted(task_type.concurrent):
+            other = self._by_name[name]
+            if task_type.decomposition is not None or other.decomposition is not None:
+                composite = task_type.name if task_type.decomposition is not None else name
+                raise PluginError(
+                    f"{where}: declares concurrent {name!r}, but {composite!r} is composite "
+                    "(no vehicle holds a composite task)"
+                )
+            if task_type.name not in other.concurrent:
+                raise PluginError(
+                    f"{where}: declares concurrent {name!r}, but {name!r} does not declare "
+                    f"{task_type.name!r} back (a compatibility holds both ways: add "
+                    f"{task_type.name!r} to the concurrent types of {name!r})"
+                )
 
     def _check_decomposition(self, task_type: TaskType) -> None:
         rule = task_type.decomposition
@@ -119,6 +147,12 @@ class TaskDictionary:
                 f"{where}: its decomposition names unknown types {', '.join(unknown)}; "
                 f"known: {', '.join(self._by_name)}"
             )
+
+    def concurrent(self, first: str, second: str) -> bool:
+        """Whether a vehicle may hold a task of type ``first`` and one of ``second`` at once
+        (False for a type unknown here)."""
+        kind = self._by_name.get(first)
+        return kind is not None and second in kind.concurrent
 
     def decomposition(self, task_type: str) -> Decomposition | None:
         """The decomposition of ``task_type`` (None: a type unknown here, or not composite)."""

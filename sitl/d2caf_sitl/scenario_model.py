@@ -114,6 +114,9 @@ class Scenario:
     squad decomposes: :mod:`d2caf_sitl.clearance`)."""
     waterspace: ScenarioWaterspace | None = None
     """Waterspace management and its measures (the ``waterspace`` section); None: neither."""
+    parallel: bool = False
+    """Parallel execution (``allocation: {parallel: true}``): agents hold tasks of concurrent
+    types at once (``allocator.parallel`` of every instance)."""
 
     def vehicle(self, name: str) -> VehicleConfig:
         for v in self.vehicles:

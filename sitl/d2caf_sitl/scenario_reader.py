@@ -15,7 +15,7 @@ from typing import Any, cast
 
 from d2caf.errors import ConfigError
 from d2caf.mcm_tasks import MCM_TASKS
-from d2caf.validation import Choice, Duration, Integer, ListOf, Node, Real, Text, show
+from d2caf.validation import Boolean, Choice, Duration, Integer, ListOf, Node, Real, Text, show
 from d2caf_sitl.channel_document import read_channel
 from d2caf_sitl.checks import build_from
 from d2caf_sitl.mcm_world import ReacquisitionSensor, SurveySonar, WorldArea, WorldObject
@@ -95,6 +95,7 @@ _TOP_KEYS = (
     "faults",
     "mission",
     "waterspace",
+    "allocation",
 )
 _SPEC_KEYS = (
     "max_speed_mps",
@@ -147,6 +148,8 @@ def read_scenario(root: Node) -> Scenario | None:
     faults = read_faults(root["faults"], checked) if checked is not None else ()
     mission = root["mission"].read(Choice("survey", "clearance"), "survey")
     waterspace = read_scenario_waterspace(root["waterspace"])
+    allocation = root["allocation"].mapping(known=("parallel",))  # parallel execution or not
+    parallel = allocation["parallel"].read(Boolean(), False)
     if root.problems or area is None or channel is None or world is None:
         return None
     assert sonar is not None and reacquisition is not None
@@ -168,6 +171,7 @@ def read_scenario(root: Node) -> Scenario | None:
         faults=faults,
         mission=mission,
         waterspace=waterspace,
+        parallel=parallel,
     )
 
 

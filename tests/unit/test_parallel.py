@@ -1,0 +1,340 @@
+"""Parallel execution: declared compatibilities, an agent holding two tasks, the combined cost,
+the allocators' fold rule, and a teammate's claim heard beside its running task."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import pytest
+import yaml
+
+from d2caf.adapter import Poll, Prediction, TaskProgress, VehicleAdapter, VehicleStatus
+from d2caf.agent import Agent
+from d2caf.allocation.base import AllocationView, DecisionKind, Teammate
+from d2caf.allocation.lalliance_plan import heard_on_tasks
+from d2caf.allocation.parallel import fold_decisions, held_beside
+from d2caf.config import parse_config
+from d2caf.errors import AdapterError, ConfigError, PluginError
+from d2caf.mcm_tasks import MCM_TASKS
+from d2caf.plans import PerformanceModel, PlanParams, plan_end, predict_folded, predict_task
+from d2caf.tasks import Geometry, Task, TaskDictionary, TaskId, TaskManager, TaskState, TaskType
+from d2caf.tasks.decomposition import AreaSplit
+from d2caf_sitl.scenario import load_scenario, scenario_file
+
+# -- the dictionary's declarations -------------------------------------------------------------
+
+
+def _types(**concurrent: frozenset[str]) -> list[TaskType]:
+    names = ("scan", "relay", "photo")
+    return [
+        TaskType(name, code, code, Geometry.POINT, concurrent=concurrent.get(name, frozenset()))
+        for code, name in enumerate(names)
+    ]
+
+
+def test_a_declaration_holds_both_ways() -> None:
+    fields = TaskDictionary("fields", _types(scan=frozenset({"relay"}), relay=frozenset({"scan"})))
+    assert fields.concurrent("scan", "relay") and fields.concurrent("relay", "scan")
+    assert not fields.concurrent("scan", "photo") and not fields.concurrent("scan", "scan")
+    assert not fields.concurrent("nothing", "scan")
+
+
+def test_a_one_sided_declaration_is_refused_naming_the_missing_side() -> None:
+    with pytest.raises(PluginError) as caught:
+        TaskDictionary("fields", _types(scan=frozenset({"relay"})))
+    message = str(caught.value)
+    assert "type 'scan': declares concurrent 'relay'" in message
+    assert "'relay' does not declare 'scan' back" in message
+
+
+def test_an_unknown_concurrent_type_is_refused() -> None:
+    with pytest.raises(PluginError, match=r"'photo': declares concurrent unknown types sonar"):
+        TaskDictionary("fields", _types(photo=frozenset({"sonar"})))
+
+
+def test_a_composite_type_cannot_be_concurrent() -> None:
+    types = [
+        TaskType("scan", 0, 0, Geometry.AREA, concurrent=frozenset({"field"})),
+        TaskType(
+            "field",
+            1,
+            1,
+            Geometry.AREA,
+            decomposition=AreaSplit(child_type="scan"),
+            concurrent=frozenset({"scan"}),
+        ),
+    ]
+    with pytest.raises(PluginError, match="'field' is composite"):
+        TaskDictionary("fields", types)
+
+
+def test_the_mcm_dictionary_ships_reacquire_beside_identify() -> None:
+    assert MCM_TASKS.concurrent("reacquire", "identify")
+    assert MCM_TASKS.concurrent("identify", "reacquire")
+    for other in ("survey", "neutralize", "clearance"):
+        assert not MCM_TASKS.concurrent("reacquire", other)
+        assert not MCM_TASKS.concurrent(other, "identify")
+
+
+# -- the combined cost --------------------------------------------------------------------------
+
+
+def _task(manager: TaskManager, kind: str, east_m: float, north_m: float, **kw: Any) -> Task:
+    return manager.create(
+        kind, east_m, north_m, now_s=0.0, parameter=kw.pop("parameter", 1), **kw
+    ).task
+
+
+def test_the_folded_plan_flies_each_secondary_from_where_the_one_before_ends() -> None:
+    tasks = TaskManager(MCM_TASKS, local_id=1)
+    reacquire = _task(tasks, "reacquire", 400.0, 300.0)
+    identify = _task(tasks, "identify", 700.0, 700.0, parameter=2)
+    near = _task(tasks, "identify", 400.0, 300.0, parameter=3)
+    model, params = PerformanceModel(cruise_speed_mps=2.0), PlanParams()
+    assert plan_end(reacquire, params) == (400.0, 300.0)  # the box ends where it started
+    folded = predict_folded(250.0, reacquire, [identify, near], model, params)
+    # 500 m out to the identify and 500 m back, at 2 m/s, and two holds of 300 s
+    assert folded.feasible and folded.duration_s == pytest.approx(
+        250.0 + 250.0 + 300.0 + 250.0 + 300.0
+    )
+    alone = predict_task(identify, (400.0, 300.0), model, params)
+    assert predict_folded(0.0, reacquire, [identify], model, params).energy_wh == alone.energy_wh
+    # the same contact: no trip at all, only the identify's hold after the reacquire's dwell
+    assert predict_folded(0.0, reacquire, [near], model, params).duration_s == 300.0
+
+
+def test_the_folded_plan_is_refused_when_it_would_eat_the_reserve() -> None:
+    tasks = TaskManager(MCM_TASKS, local_id=1)
+    reacquire = _task(tasks, "reacquire", 0.0, 0.0)
+    far = _task(tasks, "identify", 20000.0, 0.0, parameter=2)
+    folded = predict_folded(0.0, reacquire, [far], PerformanceModel(), energy_left_wh=10.0)
+    assert not folded.feasible and "Wh left" in folded.reason
+
+
+# -- an agent holding two tasks -----------------------------------------------------------------
+
+
+class HoldAdapter(VehicleAdapter):
+    """A vehicle on station that costs tasks with the shared plans and finishes on our word."""
+
+    def __init__(self, capabilities: frozenset[str]) -> None:
+        super().__init__(vehicle_id=2, name="reacq")
+        self.performance = PerformanceModel(cruise_speed_mps=1.0)
+        self.plan_params = PlanParams()
+        self.can = capabilities
+        self.started: list[TaskId] = []
+        self.finish = False
+
+    def capabilities(self, now_s: float) -> frozenset[str]:
+        return self.can
+
+    def predict(self, task: Task, now_s: float) -> Prediction:
+        return predict_task(task, (0.0, 0.0), self.performance, self.plan_params)
+
+    def start_task(self, task: Task, now_s: float) -> None:
+        self.started.append(task.id)
+        self.finish = False
+
+    def stop_task(self, now_s: float) -> None:
+        pass
+
+    def poll(self, now_s: float) -> Poll:
+        status = VehicleStatus(now_s, 0.0, 0.0, 10.0, 0.0, 0.0, 90.0)
+        return Poll(status, progress_pct=50.0, remaining_s=100.0, finished=self.finish)
+
+
+def _agent(
+    parallel: bool = True, can: frozenset[str] = frozenset({"reacquire", "identify", "neutralize"})
+) -> tuple[Agent, TaskManager]:
+    adapter = HoldAdapter(can)
+    agent = Agent("reacq", 2, adapter, MCM_TASKS, parallel=parallel)
+    return agent, TaskManager(MCM_TASKS, local_id=2)
+
+
+def test_an_agent_holds_a_compatible_task_beside_the_running_one_and_both_complete() -> None:
+    agent, tasks = _agent()
+    reacquire = _task(tasks, "reacquire", 100.0, 0.0)
+    identify = _task(tasks, "identify", 100.0, 0.0, parameter=2)
+    agent.execute(reacquire.id, tasks, now_s=1.0)
+    agent.step(2.0, tasks, 2)  # the vehicle reports: 100 s left
+    claim, start = agent.fold(identify.id, tasks, now_s=3.0)
+    # announced done when the combined plan is: what is left of the reacquire, then the hold
+    assert claim.task.remaining_s == pytest.approx(100.0 + 300.0)
+    assert start.task.state is TaskState.ACTIVE and start.task.vehicle == 2
+    assert [t.id for t in agent.held(tasks)] == [reacquire.id, identify.id]
+    status = agent.status_message(4.0, 2, tasks)
+    assert status is not None and status["current_task"]["task_id"] == reacquire.id.to_message()
+
+    adapter = agent.adapter
+    assert isinstance(adapter, HoldAdapter)
+    adapter.finish = True
+    done = agent.step(10.0, tasks, 2)
+    assert [t.task.id for t in done.transitions] == [reacquire.id]
+    assert tasks.tasks[reacquire.id].state is TaskState.DONE
+    assert adapter.started == [reacquire.id, identify.id]  # flown at once, on the same pass
+    assert agent.adapter.progress.task_id == identify.id and agent.secondaries == []
+    adapter.finish = True
+    agent.step(20.0, tasks, 2)
+    assert tasks.tasks[identify.id].state is TaskState.DONE
+
+
+def test_an_agent_refuses_an_incompatible_pair() -> None:
+    agent, tasks = _agent()
+    reacquire = _task(tasks, "reacquire", 100.0, 0.0)
+    neutralize = _task(tasks, "neutralize", 100.0, 0.0, parameter=2)
+    other = _task(tasks, "reacquire", 200.0, 0.0, parameter=3)
+    agent.execute(reacquire.id, tasks, now_s=1.0)
+    with pytest.raises(AdapterError, match="neutralize is not concurrent with reacquire"):
+        agent.fold(neutralize.id, tasks, now_s=2.0)
+    with pytest.raises(AdapterError, match="reacquire is not concurrent with reacquire"):
+        agent.fold(other.id, tasks, now_s=2.0)
+    assert tasks.tasks[neutralize.id].state is TaskState.OPEN and agent.secondaries == []
+
+
+@pytest.mark.parametrize(
+    ("setting", "why"),
+    [
+        ("off", "parallel execution is off"),
+        ("idle", "runs no task"),
+        ("incapable", "cannot do identify"),
+        ("held", "claimed by vehicle 5"),
+    ],
+)
+def test_an_agent_refuses_a_fold_it_cannot_hold(setting: str, why: str) -> None:
+    can = (
+        frozenset({"reacquire"}) if setting == "incapable" else frozenset({"reacquire", "identify"})
+    )
+    agent, tasks = _agent(parallel=setting != "off", can=can)
+    reacquire = _task(tasks, "reacquire", 100.0, 0.0)
+    identify = _task(tasks, "identify", 100.0, 0.0, parameter=2)
+    if setting != "idle":
+        agent.execute(reacquire.id, tasks, now_s=1.0)
+    if setting == "held":
+        tasks.claim(identify.id, now_s=1.5, vehicle=5)
+    with pytest.raises(AdapterError, match=why):
+        agent.fold(identify.id, tasks, now_s=2.0)
+
+
+def test_a_secondary_taken_by_another_is_let_go() -> None:
+    agent, tasks = _agent()
+    reacquire = _task(tasks, "reacquire", 100.0, 0.0)
+    identify = _task(tasks, "identify", 100.0, 0.0, parameter=2)
+    agent.execute(reacquire.id, tasks, now_s=1.0)
+    agent.fold(identify.id, tasks, now_s=2.0)
+    tasks.abandon(identify.id, now_s=3.0, vehicle=2)  # a takeover: abandoned for us, reopened
+    tasks.reopen(identify.id, now_s=3.0, vehicle=4)
+    tasks.claim(identify.id, now_s=3.0, vehicle=4)
+    adapter = agent.adapter
+    assert isinstance(adapter, HoldAdapter)
+    adapter.finish = True
+    agent.step(10.0, tasks, 2)
+    assert adapter.started == [reacquire.id] and agent.secondaries == []
+    assert not agent.adapter.busy
+
+
+# -- the allocators' rule ---------------------------------------------------------------------
+
+
+def _view(
+    tasks: list[Task], teammates: list[Teammate], theirs: dict[tuple[int, TaskId], Prediction]
+) -> AllocationView:
+    return AllocationView(
+        now_s=100.0,
+        vehicle_id=2,
+        tasks=tasks,
+        own_predictions={},
+        own_progress=TaskProgress(),
+        teammates=teammates,
+        teammate_predictions=theirs,
+        announcement_period_s=60.0,
+        capabilities=frozenset({"reacquire", "identify"}),
+        concurrent=MCM_TASKS.concurrent,
+    )
+
+
+def _mate(vehicle_id: int, current: TaskId | None = None, progress_pct: float = 0.0) -> Teammate:
+    return Teammate(
+        vehicle_id,
+        0.0,
+        0.0,
+        frozenset({"reacquire", "identify"}),
+        90.0,
+        current,
+        progress_pct,
+        99.0,
+        True,
+        status_s=99.0,
+    )
+
+
+def test_a_task_is_folded_in_when_the_combined_plan_beats_every_teammate() -> None:
+    tasks = TaskManager(MCM_TASKS, local_id=2)
+    identify = _task(tasks, "identify", 100.0, 0.0)
+    busy = tasks.claim(
+        _task(tasks, "reacquire", 0.0, 0.0, parameter=2).id,
+        now_s=1.0,
+        vehicle=3,
+        remaining_s=1000.0,
+    ).task
+    view = _view(
+        list(tasks.tasks),
+        [_mate(3, busy.id, progress_pct=50.0)],
+        {(3, identify.id): Prediction(True, 400.0)},
+    )
+    # vehicle 3 is free in 500 s and then needs 400 s: 900 s; folded here, 700 s
+    decisions = fold_decisions(view, {identify.id: Prediction(True, 700.0)})
+    assert [(d.kind, d.task_id) for d in decisions] == [(DecisionKind.FOLD, identify.id)]
+    assert "vehicle 3 in 900 s" in decisions[0].reason
+    # folded, 950 s: better left to vehicle 3
+    assert fold_decisions(view, {identify.id: Prediction(True, 950.0)}) == []
+    # an idle teammate does it in 400 s
+    idle = _view(list(tasks.tasks), [_mate(3)], {(3, identify.id): Prediction(True, 400.0)})
+    assert fold_decisions(idle, {identify.id: Prediction(True, 700.0)}) == []
+    # nobody else can: folded
+    alone = _view(list(tasks.tasks), [], {})
+    assert [d.task_id for d in fold_decisions(alone, {identify.id: Prediction(True, 700.0)})] == [
+        identify.id
+    ]
+    assert fold_decisions(alone, {identify.id: Prediction(False, math.inf)}) == []
+
+
+def test_a_teammates_claim_stands_beside_the_running_task_its_status_names() -> None:
+    tasks = TaskManager(MCM_TASKS, local_id=2)
+    reacquire = _task(tasks, "reacquire", 0.0, 0.0)
+    identify = _task(tasks, "identify", 100.0, 0.0, parameter=2)
+    neutralize = _task(tasks, "neutralize", 100.0, 0.0, parameter=3)
+    for task in (reacquire, identify, neutralize):
+        tasks.claim(task.id, now_s=10.0, vehicle=3)
+    mate = _mate(
+        3, reacquire.id
+    )  # its Status (heard at 99 s, after the claims) names the reacquire
+    known = {t.id: t for t in tasks.tasks}
+    view = _view(list(tasks.tasks), [mate], {})
+    assert held_beside(view, known, mate, known[identify.id])
+    assert not held_beside(view, known, mate, known[neutralize.id])
+    assert set(heard_on_tasks(view, known)[3]) == {reacquire.id, identify.id}
+    serial = AllocationView(**{**view.__dict__, "concurrent": None})
+    assert set(heard_on_tasks(serial, known)[3]) == {reacquire.id}
+
+
+# -- the switch -------------------------------------------------------------------------------
+
+
+def test_parallel_execution_is_a_switch_of_the_allocator_section() -> None:
+    document: dict[str, Any] = {"instance": {"id": 1}, "allocator": {"kind": "lalliance"}}
+    assert parse_config(document).parallel is False
+    document["allocator"]["parallel"] = True
+    config = parse_config(document)
+    assert config.parallel is True and "parallel" not in config.allocator.params  # type: ignore[union-attr]
+
+
+def test_parallel_execution_is_a_switch_of_the_scenario() -> None:
+    document = yaml.safe_load(scenario_file("small_mission").read_text())
+    assert load_scenario(document).parallel is False
+    document["allocation"] = {"parallel": True}
+    assert load_scenario(document).parallel is True
+    document["allocation"] = {"parallel": "sometimes", "serial": True}
+    with pytest.raises(ConfigError) as caught:
+        load_scenario(document)
+    assert "allocation.parallel" in str(caught.value) and "allocation.serial" in str(caught.value)
