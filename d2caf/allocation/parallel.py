@@ -6,8 +6,8 @@ and the vehicle flies it when the running one ends (:mod:`d2caf.agent_tasks`). O
 type the dictionary declares concurrent with every task held are offered, each with the cost of
 the combined plan (:meth:`d2caf.agent.Agent.predict_fold`). The default rule
 (:func:`fold_decisions`, :meth:`~d2caf.allocation.base.Allocator.fold`) folds a task in when the
-combined plan has it done sooner than any live teammate would, from when that teammate is free:
-better than leaving it to the others. The motivation of the running task (L-ALLIANCE's
+combined plan has it done sooner than any live teammate would, from when that teammate is free,
+with a margin: better than leaving it to the others. The motivation of the running task (L-ALLIANCE's
 equations) is not touched.
 
 Pure: the time comes with the view.
@@ -33,21 +33,30 @@ if TYPE_CHECKING:
     from d2caf.agent import Agent
     from d2caf.allocation.base import Allocator
 
-__all__ = ["fold_candidates", "fold_decisions", "free_in_s", "held_beside", "offer_folds"]
+__all__ = [
+    "FOLD_MARGIN",
+    "fold_candidates",
+    "fold_decisions",
+    "free_in_s",
+    "held_beside",
+    "offer_folds",
+]
 
 
 def held_beside(
     view: AllocationView, tasks: Mapping[TaskId, Task], mate: Teammate | None, task: Task
 ) -> bool:
     """A teammate's claim on ``task`` stands beside the task its later Status names: that one
-    is of a type concurrent with ``task``'s (the Status names only the task the vehicle runs)."""
+    is of a type concurrent with ``task``'s, and the teammate holds it or has done it (the
+    Status names only the task the vehicle runs; once that is done, the vehicle flies the one
+    held beside it, and its next Status says so)."""
     if view.concurrent is None or mate is None or mate.current_task is None:
         return False
     running = tasks.get(mate.current_task)
     return (
         running is not None
         and running.id != task.id
-        and running.state in HELD_STATES
+        and (running.state in HELD_STATES or running.state is TaskState.DONE)
         and running.vehicle == mate.vehicle_id
         and view.concurrent(running.task_type, task.task_type)
     )
@@ -69,9 +78,15 @@ def free_in_s(mate: Teammate, tasks: Mapping[TaskId, Task], view: AllocationView
     return prediction.duration_s * left
 
 
+FOLD_MARGIN = 0.25
+"""A fold must beat every teammate with this slack on its combined plan (predictions err, and
+a claim made while busy is a commitment the others wait on)."""
+
+
 def fold_decisions(view: AllocationView, combined: Mapping[TaskId, Prediction]) -> list[Decision]:
     """At most one FOLD: of the tasks offered with their combined plans, the one done soonest
-    among those the combined plan has done before any live teammate (free, then doing it)."""
+    among those the combined plan, with :data:`FOLD_MARGIN`, has done before any live teammate
+    (free, then doing it)."""
     tasks = {t.id: t for t in view.tasks}
     best: tuple[float, TaskId, str] | None = None
     for task_id, prediction in combined.items():
@@ -86,7 +101,7 @@ def fold_decisions(view: AllocationView, combined: Mapping[TaskId, Prediction]) 
             when = free_in_s(mate, tasks, view) + theirs.duration_s
             if when < rival_s:
                 rival_s, rival = when, mate.vehicle_id
-        if prediction.duration_s >= rival_s:
+        if prediction.duration_s * (1.0 + FOLD_MARGIN) >= rival_s:
             continue
         who = "no teammate can" if rival is None else f"vehicle {rival} in {rival_s:.0f} s"
         reason = f"fold: done in {prediction.duration_s:.0f} s beside the running task ({who})"

@@ -286,8 +286,8 @@ def test_a_task_is_folded_in_when_the_combined_plan_beats_every_teammate() -> No
     decisions = fold_decisions(view, {identify.id: Prediction(True, 700.0)})
     assert [(d.kind, d.task_id) for d in decisions] == [(DecisionKind.FOLD, identify.id)]
     assert "vehicle 3 in 900 s" in decisions[0].reason
-    # folded, 950 s: better left to vehicle 3
-    assert fold_decisions(view, {identify.id: Prediction(True, 950.0)}) == []
+    # folded, 750 s: within the margin of vehicle 3's 900 s, so better left to it
+    assert fold_decisions(view, {identify.id: Prediction(True, 750.0)}) == []
     # an idle teammate does it in 400 s
     idle = _view(list(tasks.tasks), [_mate(3)], {(3, identify.id): Prediction(True, 400.0)})
     assert fold_decisions(idle, {identify.id: Prediction(True, 700.0)}) == []
@@ -306,9 +306,8 @@ def test_a_teammates_claim_stands_beside_the_running_task_its_status_names() -> 
     neutralize = _task(tasks, "neutralize", 100.0, 0.0, parameter=3)
     for task in (reacquire, identify, neutralize):
         tasks.claim(task.id, now_s=10.0, vehicle=3)
-    mate = _mate(
-        3, reacquire.id
-    )  # its Status (heard at 99 s, after the claims) names the reacquire
+    # its Status (heard at 99 s, after the claims) names the reacquire
+    mate = _mate(3, reacquire.id)
     known = {t.id: t for t in tasks.tasks}
     view = _view(list(tasks.tasks), [mate], {})
     assert held_beside(view, known, mate, known[identify.id])
@@ -316,6 +315,16 @@ def test_a_teammates_claim_stands_beside_the_running_task_its_status_names() -> 
     assert set(heard_on_tasks(view, known)[3]) == {reacquire.id, identify.id}
     serial = AllocationView(**{**view.__dict__, "concurrent": None})
     assert set(heard_on_tasks(serial, known)[3]) == {reacquire.id}
+    # the running one done: the vehicle now flies the identify, before its Status says so
+    tasks.start(reacquire.id, now_s=20.0, vehicle=3)
+    tasks.complete(reacquire.id, now_s=30.0, vehicle=3)
+    known = {t.id: t for t in tasks.tasks}
+    assert held_beside(view, known, mate, known[identify.id])
+    tasks.start(neutralize.id, now_s=20.0, vehicle=3)
+    tasks.abandon(neutralize.id, now_s=30.0, vehicle=3)
+    known = {t.id: t for t in tasks.tasks}
+    lost = _mate(3, neutralize.id)
+    assert not held_beside(view, known, lost, known[identify.id])  # not concurrent, let go
 
 
 # -- the switch -------------------------------------------------------------------------------
