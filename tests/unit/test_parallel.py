@@ -12,6 +12,7 @@ import yaml
 from d2caf.adapter import Poll, Prediction, TaskProgress, VehicleAdapter, VehicleStatus
 from d2caf.agent import Agent
 from d2caf.allocation.base import AllocationView, DecisionKind, Teammate
+from d2caf.allocation.lalliance import LAllianceAllocator
 from d2caf.allocation.lalliance_plan import heard_on_tasks
 from d2caf.allocation.parallel import fold_decisions, held_beside
 from d2caf.config import parse_config
@@ -347,3 +348,47 @@ def test_parallel_execution_is_a_switch_of_the_scenario() -> None:
     with pytest.raises(ConfigError) as caught:
         load_scenario(document)
     assert "allocation.parallel" in str(caught.value) and "allocation.serial" in str(caught.value)
+
+
+def _decide_until(allocator: Any, make_view: Any, until_s: float) -> list[Any]:
+    started = []
+    for now_s in range(100, int(until_s), 10):
+        started += [
+            d for d in allocator.decide(make_view(float(now_s))) if d.kind is DecisionKind.START
+        ]
+    return started
+
+
+@pytest.mark.parametrize("parallel", [True, False])
+def test_lalliance_waits_on_a_teammates_task_held_beside_its_running_one(parallel: bool) -> None:
+    tasks = TaskManager(MCM_TASKS, local_id=3)
+    reacquire = _task(tasks, "reacquire", 500.0, 0.0)
+    identify = _task(tasks, "identify", 500.0, 0.0, parameter=2)
+    tasks.claim(reacquire.id, now_s=10.0, vehicle=3, remaining_s=300.0)
+    tasks.start(reacquire.id, now_s=10.0, vehicle=3)
+    tasks.claim(identify.id, now_s=20.0, vehicle=3, remaining_s=900.0)  # folded in at 20 s
+    tasks.start(identify.id, now_s=20.0, vehicle=3)
+
+    def view(now_s: float) -> AllocationView:
+        mate = Teammate(
+            3, 500.0, 0.0, frozenset({"reacquire", "identify"}), 90.0, reacquire.id,
+            40.0, now_s - 5.0, True, status_s=now_s - 5.0,
+        )  # fmt: skip
+        return AllocationView(
+            now_s=now_s,
+            vehicle_id=2,
+            tasks=list(tasks.tasks),
+            own_predictions={identify.id: Prediction(True, 700.0)},
+            own_progress=TaskProgress(),
+            teammates=[mate],
+            teammate_predictions={(3, identify.id): Prediction(True, 300.0)},
+            announcement_period_s=60.0,
+            capabilities=frozenset({"identify"}),
+            concurrent=MCM_TASKS.concurrent if parallel else None,
+        )
+
+    started = _decide_until(LAllianceAllocator(), view, 700.0)
+    if parallel:  # heard on it: δ_slow, θ reached only after φ (the announced 900 s, + margin)
+        assert started == []
+    else:  # the Status names the reacquire only: nobody seems on the identify, taken over
+        assert [d.task_id for d in started][:1] == [identify.id]
