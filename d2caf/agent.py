@@ -11,6 +11,7 @@ when that one ends (:mod:`d2caf.agent_tasks`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -192,7 +193,10 @@ class Agent:
             for task in tasks.tasks.by_state(TaskState.ACTIVE)
             if task.vehicle == self.vehicle_id
         ]
-        if self.parallel:  # the others were held beside it: flown after it, as before
+        if self.parallel:
+            # held beside the one flown: it has the least left (a secondary's claim announced
+            # the combined plan), the others come after it, as before
+            held.sort(key=lambda task: (_left_s(task), task.id))
             self.secondaries = [task.id for task in held[1:]]
         for task in held[:1]:
             try:
@@ -271,6 +275,10 @@ class Agent:
     def close(self, now_s: float | None = None) -> None:
         """Tell the vehicle: stop the task in progress and release the link."""
         self.adapter.close(now_s)
+
+
+def _left_s(task: Task) -> float:
+    return math.inf if task.remaining_s is None else task.remaining_s
 
 
 def _clip(value: float, limit: float) -> float:

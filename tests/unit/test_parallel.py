@@ -392,3 +392,17 @@ def test_lalliance_waits_on_a_teammates_task_held_beside_its_running_one(paralle
         assert started == []
     else:  # the Status names the reacquire only: nobody seems on the identify, taken over
         assert [d.task_id for d in started][:1] == [identify.id]
+
+
+def test_after_a_restart_the_agent_takes_up_the_primary_and_holds_the_secondary_again() -> None:
+    agent, tasks = _agent()
+    identify = _task(tasks, "identify", 100.0, 0.0, parameter=2)  # first in the task list
+    reacquire = _task(tasks, "reacquire", 100.0, 0.0)
+    agent.execute(reacquire.id, tasks, now_s=1.0)
+    agent.step(2.0, tasks, 2)
+    agent.fold(identify.id, tasks, now_s=3.0)
+    tasks.report_progress(reacquire.id, 50.0, now_s=4.0, vehicle=2, remaining_s=100.0)
+    restarted, _ = _agent()  # a new agent, the same world model
+    restarted.step(10.0, tasks, 2)
+    assert restarted.adapter.progress.task_id == reacquire.id
+    assert restarted.secondaries == [identify.id]
