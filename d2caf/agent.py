@@ -19,6 +19,7 @@ from d2caf.adapter import Prediction, TaskPhase, TaskProgress, VehicleAdapter
 from d2caf.agent_tasks import fold_problem, held_secondaries
 from d2caf.errors import AdapterError, D2cafError
 from d2caf.tasks import (
+    TASK_UPDATE_KEY,
     FailReason,
     Task,
     TaskDictionary,
@@ -32,6 +33,8 @@ from d2caf.tasks import (
 __all__ = ["Agent", "AgentStep"]
 
 _EAST_NORTH_LIMIT_M = 32766.0
+_SECONDARY_REPEATS = 2
+"""How many Statuses after a fold carry the secondary's start again (5 to 6 bytes each)."""
 
 
 @dataclass
@@ -72,6 +75,7 @@ class Agent:
         """Whether the agent may hold tasks beside the one its vehicle runs."""
         self.secondaries: list[TaskId] = []
         """Tasks held beside the running one, in the order the vehicle will fly them."""
+        self._repeats: dict[TaskId, tuple[dict[str, Any], int]] = {}
 
     def capability_bits(self, now_s: float) -> int:
         names = [name for name in self.adapter.capabilities(now_s) if name in self.dictionary.names]
@@ -133,7 +137,18 @@ class Agent:
         )
         start = tasks.start(task_id, now_s=now_s, vehicle=self.vehicle_id)
         self.secondaries.append(task_id)
+        # no Status names a secondary: its start rides again in the frames of the next
+        # Statuses, so that a lost update does not leave a teammate free to take it
+        self._repeats[task_id] = (start.message, _SECONDARY_REPEATS)
         return [claim, start]
+
+    def _repeat_secondaries(self, out: AgentStep) -> None:
+        for task_id, (message, left) in list(self._repeats.items()):
+            if task_id not in self.secondaries or left <= 0:
+                del self._repeats[task_id]
+                continue
+            out.messages.append((TASK_UPDATE_KEY, message))
+            self._repeats[task_id] = (message, left - 1)
 
     def _next_secondary(self, tasks: TaskManager, now_s: float, out: AgentStep) -> None:
         """The running task ended: the vehicle flies the next secondary still held."""
@@ -181,6 +196,8 @@ class Agent:
         if due and status is not None:
             out.messages.append(("d2caf.Status", status))
             self._last_status_s = now_s
+            if self._repeats:
+                self._repeat_secondaries(out)
         return out
 
     def _resume(self, tasks: TaskManager, now_s: float, out: AgentStep) -> None:

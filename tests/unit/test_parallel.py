@@ -406,3 +406,21 @@ def test_after_a_restart_the_agent_takes_up_the_primary_and_holds_the_secondary_
     restarted.step(10.0, tasks, 2)
     assert restarted.adapter.progress.task_id == reacquire.id
     assert restarted.secondaries == [identify.id]
+
+
+def test_a_secondarys_start_rides_again_with_the_next_two_statuses() -> None:
+    agent, tasks = _agent()
+    agent.status_period_s = 60.0
+    reacquire = _task(tasks, "reacquire", 100.0, 0.0)
+    identify = _task(tasks, "identify", 100.0, 0.0, parameter=2)
+    agent.execute(reacquire.id, tasks, now_s=1.0)
+    agent.step(2.0, tasks, 2)  # a Status: nothing held beside yet
+    _, start = agent.fold(identify.id, tasks, now_s=3.0)
+
+    def updates(now_s: float) -> list[dict[str, Any]]:
+        return [m for key, m in agent.step(now_s, tasks, 2).messages if key == "d2caf.TaskUpdate"]
+
+    assert updates(30.0) == []  # no Status due: nothing
+    assert updates(62.0) == [start.message] and updates(122.0) == [start.message]
+    assert updates(182.0) == []  # twice is enough
+    assert start.message["state"] == "active" and start.message["remaining_s"] > 0
