@@ -8,10 +8,11 @@ every other one held. The combined plan is the primary's with each secondary's p
 (:meth:`d2caf.adapter.VehicleAdapter.predict_folded` costs it): a reacquisition vehicle that
 takes an identify while it reacquires ends its pass with the identify's hold.
 
-On the link a secondary costs what any start costs: its claim and start (``d2caf.TaskUpdate``),
-whose ``remaining_s`` is the combined plan's duration, so that teammates wait for it that long.
-The ``d2caf.Status`` is unchanged (it names the task the vehicle runs); a teammate keeps a held
-claim as "heard on it" while the holder's Status names a task of a concurrent type.
+On the link a secondary costs its claim and start (``d2caf.TaskUpdate``), whose ``remaining_s``
+is the combined plan's duration, so that teammates wait for it that long; and, since no Status
+names it, its start rides again in the frames of the next two Statuses (5 to 6 bytes each). The
+``d2caf.Status`` is unchanged (it names the task the vehicle runs); a teammate keeps a held claim
+as "heard on it" while the holder's Status names a task of a concurrent type.
 
 Pure, like the agent: the time comes in, transitions go out.
 """

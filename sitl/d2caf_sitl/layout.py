@@ -238,6 +238,8 @@ class _Planner:
         document = instance_document(owner, agents, layout.options, frame_bytes=self.frame_bytes)
         if layout.scenario.waterspace is not None:
             document["waterspace"] = layout.scenario.waterspace.instance_section()
+        if layout.scenario.parallel:
+            document["allocator"]["parallel"] = True
         for entry, vehicle in zip(document["agents"], agents, strict=True):
             entry["adapter"] = self._adapter(vehicle, owner)
             layout.vehicles.setdefault(vehicle.name, {}).update(

@@ -243,7 +243,8 @@ class SquadBuilder:
         )
         if self.scenario.waterspace is not None:
             document["waterspace"] = self.scenario.waterspace.instance_section()
-        document["allocator"]["parallel"] = self.scenario.parallel
+        if self.scenario.parallel:
+            document["allocator"]["parallel"] = True
         instance = parse_config(document, f"scenario {self.scenario.name}: {config.name}")
         adapters = {agent.name: adapter for agent, adapter in agents if adapter is not None}
         return Application.build(

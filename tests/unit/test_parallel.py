@@ -3,7 +3,9 @@ the allocators' fold rule, and a teammate's claim heard beside its running task.
 
 from __future__ import annotations
 
+import itertools
 import math
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -21,6 +23,7 @@ from d2caf.mcm_tasks import MCM_TASKS
 from d2caf.plans import PerformanceModel, PlanParams, plan_end, predict_folded, predict_task
 from d2caf.tasks import Geometry, Task, TaskDictionary, TaskId, TaskManager, TaskState, TaskType
 from d2caf.tasks.decomposition import AreaSplit
+from d2caf_sitl.layout import plan_squad
 from d2caf_sitl.scenario import load_scenario, scenario_file
 
 # -- the dictionary's declarations -------------------------------------------------------------
@@ -424,3 +427,31 @@ def test_a_secondarys_start_rides_again_with_the_next_two_statuses() -> None:
     assert updates(62.0) == [start.message] and updates(122.0) == [start.message]
     assert updates(182.0) == []  # twice is enough
     assert start.message["state"] == "active" and start.message["remaining_s"] > 0
+
+
+def test_a_parallel_scenario_turns_it_on_in_every_instance_of_the_process_squad(
+    tmp_path: Path,
+) -> None:
+    path = scenario_file("small_mission")
+    document = yaml.safe_load(path.read_text())
+    channel = document["channel"]
+    ports = itertools.count(21000)
+    for parallel in (False, True):
+        document["allocation"] = {"parallel": parallel}
+        layout = plan_squad(
+            load_scenario(document),
+            scenario_path=path,
+            channel_document=channel,
+            workdir=tmp_path,
+            time_scale=20.0,
+            epoch=1000.0,
+            ports=lambda: next(ports),
+            salt=7,
+            python="python3",
+        )
+        configs = [
+            yaml.safe_load(layout.files[tmp_path / f"{name}.yaml"]) for name in layout.instances()
+        ]
+        with_agents = [c for c in configs if c.get("agents")]
+        assert with_agents
+        assert all(c["allocator"].get("parallel", False) is parallel for c in with_agents)
