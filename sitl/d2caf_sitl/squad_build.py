@@ -248,6 +248,8 @@ class SquadBuilder:
         if self.scenario.waterspace is not None:
             document["waterspace"] = self.scenario.waterspace.instance_section()
         document["workers"] = workers_document(squad_workers(self.scenario))
+        if self.scenario.parallel:
+            document["allocator"]["parallel"] = True
         instance = parse_config(document, f"scenario {self.scenario.name}: {config.name}")
         adapters = {agent.name: adapter for agent, adapter in agents if adapter is not None}
         return Application.build(
