@@ -48,6 +48,7 @@ from d2caf_sitl.channel import AcousticChannel
 from d2caf_sitl.kernel import Simulation
 from d2caf_sitl.mavlink_vehicle import MavlinkVehicle
 from d2caf_sitl.scenario import Scenario, VehicleConfig
+from d2caf_sitl.sim_can_bus import SimCanChannel
 from d2caf_sitl.vehicle import Vehicle
 
 __all__ = [
@@ -357,14 +358,14 @@ class SquadBuilder:
 
     def _can_node(self, config: VehicleConfig, vehicle: Vehicle) -> SimNode:
         model, plan = self._models(config)
-        channel = f"{self._bus_channel}-{config.node_id}"
-        vehicle_bus = can.Bus(interface="virtual", channel=channel)
+        channel = SimCanChannel(f"{self._bus_channel}-{config.node_id}")
+        vehicle_bus = channel.bus()
         stub = CanVehicle(vehicle_bus, vehicle=vehicle, nav_hz=1.0, power_hz=0.2, guidance_hz=1.0)
         self._buses.append(vehicle_bus)
         node = SimNode(config, vehicle, lambda now_s: None)
 
         def can_adapter() -> VehicleAdapter:
-            adapter_bus = can.Bus(interface="virtual", channel=channel)
+            adapter_bus = channel.bus()
             node.bus = adapter_bus
             return CanAdapter(
                 adapter_bus,
