@@ -20,9 +20,9 @@ from d2caf.allocation.base import (
     DecisionKind,
     needs_doing,
     prepare,
-    teammates_from,
 )
 from d2caf.allocation.prediction_cache import PredictionCache
+from d2caf.allocation.teammate_cache import TeammateCache
 from d2caf.collaborators import CollaboratorManager
 from d2caf.errors import D2cafError
 from d2caf.plans import PerformanceModel
@@ -71,6 +71,10 @@ class AgentAllocation:
         self.period_s = period_s
         self._last_s: float | None = None
         self.predictions = PredictionCache()
+        self._teammates = TeammateCache(
+            dictionary, alive_within_s=alive_within_s, exclude=self.exclude
+        )
+        """Teammates kept between steps (rebuilt only from the records that changed)."""
         self._models: dict[float, PerformanceModel] = {}
         """Teammate predictions kept between steps (recomputed only for what changed)."""
         self.waterspace: Waterspace | None = None
@@ -110,13 +114,7 @@ class AgentAllocation:
             vehicle, running = self.agent.vehicle_id, adapter.progress.task_id
             params = plan_params_of(adapter)
             own = self.waterspace.screen(vehicle, own, known, params, now_s, running=running)
-        mates = teammates_from(
-            collaborators.collaborators(),
-            self.dictionary,
-            now_s,
-            alive_within_s=self.alive_within_s,
-            exclude=self.exclude,
-        )
+        mates = self._teammates.teammates(collaborators.collaborators(), now_s)
         for mate in mates:
             if mate.speed_mps is not None and 0.0 < mate.speed_mps <= _MAX_CRUISE_MPS:
                 seen = self._cruise_mps.get(mate.vehicle_id, 0.0)

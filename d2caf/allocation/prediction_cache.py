@@ -27,7 +27,8 @@ __all__ = ["CacheStats", "PredictionCache"]
 _TaskKey = tuple[TaskId, str, float, float, TaskArea | None, int | None]
 _MateInputs = tuple[float, float, PerformanceModel, float | None, frozenset[str]]
 _Signature = tuple[PerformanceModel | None, frozenset[str]]
-_EstimateKey = tuple[float, float, TaskId, str, float, float, TaskArea | None, int | None]
+_EstimateKey = tuple[float, float, int]
+"""A start and the number of a task definition (PredictionCache._task_numbers)."""
 
 ESTIMATES_PER_VEHICLE = 20_000
 """Estimates kept per vehicle (from task positions: chained plans ask the same legs again);
@@ -65,6 +66,8 @@ class PredictionCache:
         ] = {}
         """Per teammate, its inputs, the open tasks and its part of the last answer."""
         self._estimates: dict[int, tuple[_Signature, dict[_EstimateKey, Prediction]]] = {}
+        self._task_numbers: dict[_TaskKey, int] = {}
+        """Every task definition an estimator was asked about, numbered (the tables' keys)."""
         self._hits = 0
         self._misses = 0
 
@@ -136,6 +139,11 @@ class PredictionCache:
         """As :func:`d2caf.allocation.base.plans_estimator` (with the cache's plan parameters),
         remembering its answers per vehicle while the vehicle's model and capabilities stay."""
         fresh = plans_estimator(models, capabilities=capabilities, plan_params=self.plan_params)
+        if len(self._task_numbers) > ESTIMATES_PER_VEHICLE:
+            # numbers of long-finished tasks: start afresh, and the tables keyed by them too
+            # (new objects: an estimator handed out before keeps its own, consistent ones)
+            self._task_numbers = {}
+            self._estimates = {}
         tables: dict[int, dict[_EstimateKey, Prediction]] = {}
         for vehicle_id in models.keys() | capabilities.keys():
             signature = (models.get(vehicle_id), capabilities.get(vehicle_id, frozenset()))
@@ -146,11 +154,21 @@ class PredictionCache:
         for gone in self._estimates.keys() - tables.keys():
             del self._estimates[gone]
 
+        numbers = self._task_numbers
+        # per task object seen by this estimator, its definition's number (a chained plan asks
+        # each task once per vehicle and start: hashing its definition every time was most of
+        # the cost); the task is kept with it, so that its id() is never another's
+        seen: dict[int, tuple[Task, int]] = {}
+
         def estimate(vehicle_id: int, east_m: float, north_m: float, task: Task) -> Prediction:
             table = tables.get(vehicle_id)
             if table is None:
                 return fresh(vehicle_id, east_m, north_m, task)
-            key = (east_m, north_m, *_task_key(task))
+            known = seen.get(id(task))
+            if known is None or known[0] is not task:
+                number = numbers.setdefault(_task_key(task), len(numbers))
+                known = seen[id(task)] = (task, number)
+            key = (east_m, north_m, known[1])
             prediction = table.get(key)
             if prediction is None:
                 prediction = table[key] = fresh(vehicle_id, east_m, north_m, task)

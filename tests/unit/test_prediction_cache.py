@@ -8,6 +8,7 @@ from typing import Any
 from hypothesis import given
 from hypothesis import strategies as st
 
+from d2caf.allocation import prediction_cache
 from d2caf.allocation.base import Teammate, plans_estimator, teammate_predictions
 from d2caf.allocation.prediction_cache import PredictionCache
 from d2caf.plans import PerformanceModel, plan_task, predict_plan, predict_task
@@ -213,3 +214,20 @@ def test_the_plan_handed_out_is_a_copy() -> None:
     plan = plan_task(one)
     plan.clear()
     assert len(plan_task(one)) == 6
+
+
+def test_estimates_stay_right_when_the_tables_start_afresh(monkeypatch: Any) -> None:
+    # a long mission numbers more task definitions than a table keeps: the numbers and the
+    # tables start afresh together, and the answers stay those of a fresh estimator
+    monkeypatch.setattr(prediction_cache, "ESTIMATES_PER_VEHICLE", 3)
+    cache = PredictionCache()
+    models = {2: PerformanceModel(cruise_speed_mps=1.2)}
+    capabilities = {2: frozenset({"reacquire", "identify"})}
+    fresh = plans_estimator(models, capabilities=capabilities)
+    for round_ in range(4):
+        estimate = cache.estimator(models, capabilities=capabilities)
+        for k in range(6):
+            # the same ids, moved every round: new definitions under the same id
+            one = task(k, "reacquire", 30.0 * k + round_, 10.0 * round_)
+            for start in ((0.0, 0.0), (one.east_m, one.north_m), (5.0, -7.0)):
+                assert estimate(2, *start, one) == fresh(2, *start, one)
