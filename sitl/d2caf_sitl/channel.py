@@ -222,6 +222,9 @@ class AcousticChannel:
         self._pending: list[tuple[float, int, int, _Reception]] = []  # heap by arrival
         self._in_air: dict[int, list[_Reception]] = {}  # by receiver, not yet ended
         self._own_tx: dict[int, list[tuple[float, float]]] = {}  # by sender, not yet ended
+        self._prune_s = math.inf
+        """The earliest end among the first of each node's lists: _advance has nothing to
+        prune before it (every step asks the channel of every node: no loop over all nodes)."""
         self._next_tx_id = 0
         self._now_s = -math.inf
 
@@ -302,7 +305,9 @@ class AcousticChannel:
         for reception in self._in_air.get(node, ()):
             if _overlap(now_s, end_s, reception.start_s, reception.arrival_s):
                 reception.deaf = True
-        self._own_tx.setdefault(node, []).append((now_s, end_s))
+        own = self._own_tx.setdefault(node, [])
+        own.append((now_s, end_s))
+        self._prune_s = min(self._prune_s, own[0][1])
         for destination in sorted(self._positions):
             if destination != node:
                 self._launch(tx_id, node, destination, origin, payload, now_s, air_s)
@@ -371,6 +376,8 @@ class AcousticChannel:
         if now_s < self._now_s:
             raise TransportError(f"time went backwards: {now_s} s after {self._now_s} s")
         self._now_s = now_s
+        if now_s < self._prune_s:
+            return
         # Anything that ended by now cannot overlap a frame sent from now on.
         for receptions in self._in_air.values():
             if receptions and receptions[0].arrival_s <= now_s:
@@ -378,6 +385,9 @@ class AcousticChannel:
         for own in self._own_tx.values():
             if own and own[0][1] <= now_s:
                 own[:] = [interval for interval in own if interval[1] > now_s]
+        firsts = [r[0].arrival_s for r in self._in_air.values() if r]
+        firsts += [own[0][1] for own in self._own_tx.values() if own]
+        self._prune_s = min(firsts, default=math.inf)
 
     def _link(self, source: int, destination: int) -> _Link:
         key = (source, destination)
@@ -422,6 +432,7 @@ class AcousticChannel:
                 reception.collided = True
         in_air.append(reception)
         in_air.sort(key=lambda r: r.arrival_s)  # pruning in _advance looks at the first
+        self._prune_s = min(self._prune_s, in_air[0].arrival_s)
         counter.pending += 1
         heapq.heappush(self._pending, (arrival_s, tx_id, destination, reception))
 

@@ -632,3 +632,44 @@ def test_same_seed_same_outcome_for_any_schedule(
         return got, channel.stats()
 
     assert run() == run()
+
+
+class _PruneAlways(AcousticChannel):
+    """The channel as it was before it remembered when there is something to prune."""
+
+    def _advance(self, now_s: float) -> None:
+        self._prune_s = -math.inf
+        super()._advance(now_s)
+
+
+@given(
+    seed=st.integers(0, 2**32),
+    schedule=st.lists(
+        st.tuples(st.integers(0, 3), st.floats(0.0, 12.0), st.integers(1, 32), st.booleans()),
+        max_size=30,
+    ),
+)
+def test_pruning_only_when_something_ended_changes_nothing(
+    seed: int, schedule: list[tuple[int, float, int, bool]]
+) -> None:
+    def run(kind: type[AcousticChannel]) -> tuple[list[Delivery], object, list[float]]:
+        config = ChannelConfig(loss=RangeLoss(0.3, 1500.0, 300.0), burst=BURSTS[1])
+        channel = kind(config, seed=seed)
+        for node in range(4):
+            channel.set_position(node, 500.0 * node, 100.0 * (node % 2))
+        got: list[Delivery] = []
+        asked: list[float] = []
+        now = 0.0
+        for node, wait_s, nbytes, poll_first in schedule:
+            now += wait_s
+            if poll_first:
+                got += channel.poll(now)
+            start = channel.next_transmit_s(node, now)
+            asked.append(start)
+            got += channel.poll(start)
+            now = start
+            channel.transmit(node, bytes(nbytes), now)
+        got += channel.poll(now + 100.0)
+        return got, channel.stats(), asked
+
+    assert run(AcousticChannel) == run(_PruneAlways)
