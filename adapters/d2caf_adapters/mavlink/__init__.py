@@ -16,6 +16,10 @@ is built only once a heartbeat has been heard.
 
 Everything runs from :meth:`MavlinkAdapter.poll`; nothing blocks and the time is always ``now_s``:
 
+- positions: ``MAV_CMD_SET_MESSAGE_INTERVAL`` asks for GLOBAL_POSITION_INT every
+  ``position_interval_s`` when the vehicle is first heard and when it comes back after the link
+  timeout (resent until acknowledged or the positions come at that rate);
+
 - upload (once the home rule is known): MISSION_COUNT, one MISSION_ITEM_INT per
   MISSION_REQUEST(_INT) (duplicates answered again), MISSION_COUNT resent when the vehicle says
   nothing for ``upload_timeout_s``, at most ``upload_retries`` times in a row; then arm, set the

@@ -36,6 +36,8 @@ _AnyRunHandler = Callable[["MavlinkAdapter", Any, float, "MissionRun | None"], N
 _ADDRESSED = frozenset(
     {"MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_COUNT", "MISSION_ITEM_INT", "COMMAND_ACK"}
 )
+POSITION_INTERVAL = "position interval"
+"""The label of the adapter's MAV_CMD_SET_MESSAGE_INTERVAL for GLOBAL_POSITION_INT."""
 
 
 class MavlinkAdapter(VehicleAdapter):
@@ -59,6 +61,7 @@ class MavlinkAdapter(VehicleAdapter):
         battery_wh: float | None = None,
         heartbeat_timeout_s: float = 5.0,
         position_timeout_s: float | None = None,
+        position_interval_s: float = 1.0,
         upload_timeout_s: float = 1.5,
         upload_retries: int = 5,
         low_battery_pct: float = 20.0,
@@ -72,6 +75,16 @@ class MavlinkAdapter(VehicleAdapter):
             raise UsageError(
                 f"first_item_is_home: expected True, False or None, got {first_item_is_home!r}"
             )
+        position_timeout = (
+            2.0 * heartbeat_timeout_s if position_timeout_s is None else position_timeout_s
+        )
+        if not 0.0 < position_interval_s < position_timeout:
+            raise UsageError(
+                f"position_interval_s: expected above 0 and below position_timeout_s "
+                f"({position_timeout:g} s), got {position_interval_s!r}"
+            )
+        self.position_interval_s = position_interval_s
+        """How often the adapter asks the vehicle for GLOBAL_POSITION_INT (seconds)."""
         # the link timeout is the heartbeat's, kept here: the base class's would watch positions
         super().__init__(vehicle_id=vehicle_id, name=name, stall_timeout_s=stall_timeout_s)
         self.link = link
@@ -104,9 +117,7 @@ class MavlinkAdapter(VehicleAdapter):
         self.telemetry = VehicleTelemetry(
             self.datum,
             heartbeat_timeout_s=heartbeat_timeout_s,
-            position_timeout_s=(
-                2.0 * heartbeat_timeout_s if position_timeout_s is None else position_timeout_s
-            ),
+            position_timeout_s=position_timeout,
         )
         """What the vehicle last said of itself (heartbeat, position, energy)."""
         self._run: MissionRun | None = None
@@ -280,7 +291,11 @@ class MavlinkAdapter(VehicleAdapter):
                 handler(self, msg, now_s, run)
 
     def _on_position(self, msg: Any, now_s: float, run: MissionRun | None) -> None:
+        previous_s = self.telemetry.position_s
         self.telemetry.on_position(msg, now_s)
+        if previous_s is not None and now_s - previous_s <= 1.5 * self.position_interval_s:
+            # its ACK overdue (resent once), but positions at the rate asked: the request took
+            self._commands.confirm(lambda c: c.label == POSITION_INTERVAL and c.attempts > 0, run)
 
     def _on_battery(self, msg: Any, now_s: float, run: MissionRun | None) -> None:
         if not self.telemetry.on_battery(msg):
@@ -293,7 +308,10 @@ class MavlinkAdapter(VehicleAdapter):
             )
 
     def _on_heartbeat(self, msg: Any, now_s: float, run: MissionRun | None) -> None:
+        appeared = not self.telemetry.alive(now_s)  # first heard, or back after the link timeout
         modes = self.telemetry.on_heartbeat(msg, now_s)
+        if appeared:
+            self._ask_position_interval(now_s)
         if run is not None and self._build_items(run):  # it waited for this heartbeat
             if run.phase is Phase.UPLOAD:
                 self._missions.send_count(run)
@@ -445,6 +463,24 @@ class MavlinkAdapter(VehicleAdapter):
         code = FailReason.VEHICLE_FAULT if self.telemetry.alive(now_s) else FailReason.UNREACHABLE
         run.fail(why, code)
         self._commands.drop_run_commands()
+
+    def _ask_position_interval(self, now_s: float) -> None:
+        """Ask for GLOBAL_POSITION_INT every ``position_interval_s`` (MAVLink common set:
+        MAV_CMD_SET_MESSAGE_INTERVAL, param1 the message id, param2 the interval in
+        microseconds): autopilots stream it at rates of their own configuration, slower or not
+        at all on a link they were not set up for. Resent until acknowledged (or the positions
+        come at that rate); a refusal is kept in ``last_command_result``, the vehicle's own
+        rate is then all there is."""
+        if self._commands.waiting(lambda c: c.label == POSITION_INTERVAL):
+            return
+        interval_us = round(self.position_interval_s * 1e6)
+        params = (float(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT), float(interval_us))
+        self._commands.add(
+            PendingCommand(
+                M.MAV_CMD_SET_MESSAGE_INTERVAL, POSITION_INTERVAL, params=params, for_run=False
+            )
+        )
+        self._commands.pump(now_s, self.telemetry.modes)
 
     def _hold_after_failure(self, now_s: float) -> str:
         """Put a vehicle left in auto on a failed task in its hold mode; say so (the reason's

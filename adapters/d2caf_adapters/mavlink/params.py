@@ -51,6 +51,12 @@ MAVLINK_PARAMETERS = Parameters(
         None,
         "no position for this long fails a running task (none: twice heartbeat_timeout_s)",
     ),
+    Parameter(
+        "position_interval_s",
+        Duration(),
+        1.0,
+        "GLOBAL_POSITION_INT asked every this long (MAV_CMD_SET_MESSAGE_INTERVAL)",
+    ),
     Parameter("upload_timeout_s", Duration(), 1.5, "a transfer step or command unanswered: resent"),
     Parameter("upload_retries", Integer(at_least=0, at_most=100), 5, "resends before giving up"),
     Parameter(
@@ -77,6 +83,12 @@ def mavlink_adapter(params: Mapping[str, Any], *, vehicle_id: int, name: str) ->
     """The ``mavlink`` adapters plugin: check ``params`` (:data:`MAVLINK_PARAMETERS`; a
     ``ConfigError`` names every wrong key), open the connection ``url``, build the adapter."""
     values = MAVLINK_PARAMETERS.validate(params, "adapter", error=ConfigError)
+    timeout_s = values["position_timeout_s"] or 2.0 * values["heartbeat_timeout_s"]
+    if values["position_interval_s"] >= timeout_s:  # checked before the connection opens
+        raise ConfigError(
+            f"adapter.position_interval_s: expected below position_timeout_s ({timeout_s:g} s),"
+            f" got {values['position_interval_s']!r}"
+        )
     gcs = (values["gcs_system"], values["gcs_component"])
     link = MavutilLink(values["url"], source_system=gcs[0], source_component=gcs[1])
     return MavlinkAdapter(
@@ -95,6 +107,7 @@ def mavlink_adapter(params: Mapping[str, Any], *, vehicle_id: int, name: str) ->
         battery_wh=values["battery_wh"],
         heartbeat_timeout_s=values["heartbeat_timeout_s"],
         position_timeout_s=values["position_timeout_s"],
+        position_interval_s=values["position_interval_s"],
         upload_timeout_s=values["upload_timeout_s"],
         upload_retries=values["upload_retries"],
         low_battery_pct=values["low_battery_pct"],
