@@ -130,6 +130,8 @@ class CanVehicle:
         self.db = db
         self._msg = {name: self.db.get_message_by_name(name) for name in _MESSAGES}
         self._commands = {self._msg[name].frame_id: name for name in ("GOTO", "HOLD", "ABORT")}
+        self._encoded: dict[str, tuple[tuple[float, ...], bytes]] = {}
+        """Per message, the clamped values last encoded and their bytes."""
         self._bounds = {
             name: [
                 (
@@ -284,8 +286,15 @@ class CanVehicle:
             if high is not None:
                 value = min(high, value)
             clamped[signal_name] = value
-        # every signal is given and clamped to its range: cantools' strict check could not fail
-        data = message.encode(clamped, scaling=True, padding=False, strict=False)
+        # every signal is given and clamped to its range: cantools' strict check could not fail;
+        # a frame that says what the last one said is those bytes again (a vehicle at rest)
+        said = tuple(clamped.values())
+        last = self._encoded.get(name)
+        if last is not None and last[0] == said:
+            data = last[1]
+        else:
+            data = message.encode(clamped, scaling=True, padding=False, strict=False)
+            self._encoded[name] = (said, data)
         self.stats["sent"] += 1
         return can.Message(
             timestamp=self._last_s or 0.0,
