@@ -48,6 +48,7 @@ from d2caf.allocation.base import (
 )
 from d2caf.allocation.lalliance_params import LALLIANCE_PARAMETERS, LAllianceParams
 from d2caf.allocation.lalliance_plan import PlannedDue, SquadPlan, fast_delays, heard_on_tasks
+from d2caf.allocation.lalliance_warmup import check_first_task
 from d2caf.allocation.solo import SoloScheduler, lost_claim
 from d2caf.allocation.trace import MotivationRecord
 from d2caf.errors import ConfigError
@@ -215,15 +216,20 @@ class LAllianceAllocator(Allocator):
         the plan does not start this vehicle on it (None: keep it)."""
         if not self.params.lookahead:
             return None
-        plan = SquadPlan(exact_max_tasks=self.params.exact_plan_tasks)
-        route = plan.first_route(view, tasks, live)
-        if route is None:
+        check = check_first_task(
+            view, tasks, live, running, exact_max_tasks=self.params.exact_plan_tasks
+        )
+        if check is None or not live:
             return None
-        if route and route[0] == running:
-            self.trace.event(view.now_s, running, "keep", "the squad plan starts it here too")
+        margin_s = self.params.replan_margin_periods * view.announcement_period_s
+        gain = f"{check.kept_s - check.free_s:.0f} s"
+        if not check.switch(margin_s):
+            why = f"the squad plan gains {gain} by a switch (margin {margin_s:.0f} s)"
+            self.trace.event(view.now_s, running, "keep", why)
             return None
+        route = check.free_route
         first = f"starts this vehicle on {route[0]}" if route else "gives this vehicle nothing"
-        reason = f"re-plan after the warm-up: the squad plan {first}"
+        reason = f"re-plan after the warm-up: the squad plan {first}, {gain} sooner"
         return self._log(view.now_s, Decision(DecisionKind.YIELD, running, reason))
 
     def _active(

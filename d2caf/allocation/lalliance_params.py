@@ -36,6 +36,9 @@ class LAllianceParams:
     """A vehicle that hears a teammate before it has started any task listens this long
     before it starts one (it has heard every teammate once, on a clean link). One that has
     heard nobody yet starts at once what the solo scheduler would."""
+    replan_margin_periods: float = 0.25
+    """After the warm-up, the first task (taken before anyone was heard) is yielded only if
+    the squad plan with this vehicle free ends sooner by more than this than with it kept."""
     mu: int = 5
     """μ: how many past durations of (vehicle, task type) are learned from."""
     margin: float = 0.25
@@ -72,6 +75,10 @@ _DECLARED: dict[str, tuple[Kind[Any], str]] = {  # name: (kind, meaning); defaul
     "warmup_periods": (Real(at_least=0), "after a start, listen this long before taking a task"),
     "min_delay_periods": (Real(above=0), "δ_fast's shortest time to reach θ"),
     "max_delay_periods": (Real(above=0), "δ_fast's longest time to reach θ"),
+    "replan_margin_periods": (
+        Real(at_least=0),
+        "after the warm-up, yield the first task only if the plan gains more than this",
+    ),
     "mu": (Integer(at_least=1), "μ: how many past durations of a vehicle on a task type count"),
     "margin": (Real(at_least=0), "slack on a predicted task time and on a planned due time"),
     "lambda_factor": (Real(above=1), "λ = lambda_factor × ψ: give up a task active longer"),
