@@ -23,8 +23,9 @@ task a live teammate's Status says it runs, whatever the bundles said: the claim
 
 **On the link** (``d2caf.CbbaBundle``, ``d2caf.CbbaWinners``): a member sends its own bundle
 (up to three bids, each a task id and a done time quantised to 8 s: at most 11 bytes) when it
-changed, again one announcement period later, then every ``refresh_periods``, and never more
-often than every ``min_send_periods``. The bundle is the sender's whole claim: a task it no
+changed, again when a teammate's bundle shows it missed it (it bids for a task the own bundle
+wins with a better bid), then every ``refresh_periods``, and never more often than every
+``min_send_periods``. The bundle is the sender's whole claim: a task it no
 longer lists it no longer wins. When a bundle heard contradicts a better bid of a third member,
 the hearer relays that bid (``CbbaWinners``, at most two, with the age of its news), at the same
 bounded rate. Messages are idempotent (a repeat changes nothing), may be lost (the refresh says
@@ -154,7 +155,7 @@ class CbbaAllocator(Allocator):
         settle_periods: float = 0.25,
         min_send_periods: float = 0.5,
         refresh_periods: float = 5.0,
-        repeat_periods: float | None = 1.0,
+        repeat_periods: float | None = None,
         warmup_periods: float = 0.0,
         give_up_factor: float = 3.0,
         trace_records: int = 64,
@@ -315,6 +316,8 @@ class CbbaAllocator(Allocator):
                 ):
                     # the sender missed a better bid: tell it (the own bundle tells it ours)
                     self._relay[task_id] = None
+                elif theirs.winner == heard.source and after.winner == me:
+                    self._repeat_due_s = now_s  # it missed the own bundle: say it again
             for member, news_s in sender_times.items():
                 if member != me:
                     self.times[member] = max(self.times.get(member, -math.inf), news_s)
@@ -559,8 +562,9 @@ CBBA_PARAMETERS = Parameters(
     Parameter(
         "repeat_periods",
         Real(above=0),
-        1.0,
-        "a changed bundle is said once more this many periods later (none: not repeated)",
+        None,
+        "a changed bundle is said once more this many periods later (none: only when a "
+        "teammate's bundle shows it missed it)",
     ),
     Parameter(
         "warmup_periods",

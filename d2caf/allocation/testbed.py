@@ -34,6 +34,7 @@ from d2caf.allocation.base import (
     HELD_STATES,
     AllocationView,
     Allocator,
+    AllocatorMessage,
     Decision,
     DecisionKind,
     plans_estimator,
@@ -189,6 +190,7 @@ class _Agent:
     recent: deque[TaskId] = field(default_factory=lambda: deque(maxlen=2))
     announcer: Announcer = field(default_factory=lambda: Announcer(0))
     seen_held: dict[tuple[int, TaskId], tuple[float, float]] = field(default_factory=dict)
+    outbox: dict[str, AllocatorMessage] = field(default_factory=dict)
 
 
 def run_testbed(
@@ -206,13 +208,17 @@ def run_testbed(
     blackout: tuple[float, float] | None = None,
     plan_params: PlanParams = DEFAULT_PLAN,
     frame: FrameConfig | None = None,
+    hold_allocator_messages: bool = True,
 ) -> TestbedResult:
     """Run the squad until every task is done or ``max_time_s``; see the module documentation.
 
     ``work_noise``: the real work time is the planned one times a uniform factor in
     [1 - noise, 1 + noise]. ``blackout``: (start_s, end_s) in which every delivery is lost.
     ``frame``: the link's frame layout the bytes on the link are counted with (default
-    ``FrameConfig()``: 32-byte frames, CRC-16, no tag).
+    ``FrameConfig()``: 32-byte frames, CRC-16, no tag). ``hold_allocator_messages``: an
+    allocator's own messages wait for the vehicle's next announcement and go out with its
+    Status (the newest of each key), as an instance's queue holds them for its slot; False:
+    they go out at once, each step's in frames of their own.
     """
     if not 0.0 <= loss <= 1.0:
         raise UsageError(f"loss must be in [0, 1], got {loss}")
@@ -223,7 +229,9 @@ def run_testbed(
         raise UsageError(f"vehicle ids must be distinct and in 1..63, got {ids}")
     rng = random.Random(seed)
     medium = TestbedMedium(random.Random(rng.random()), loss, delay_s, blackout, frame)
-    settings = _Settings(announcement_period_s, step_s, work_noise, plan_params)
+    settings = _Settings(
+        announcement_period_s, step_s, work_noise, plan_params, hold_allocator_messages
+    )
     return _Testbed(vehicles, tasks, allocator_for, medium, rng, settings).run(max_time_s)
 
 
@@ -233,6 +241,7 @@ class _Settings:
     step_s: float
     work_noise: float
     plan_params: PlanParams
+    hold_allocator_messages: bool = True
 
 
 class _Testbed:
@@ -253,6 +262,7 @@ class _Testbed:
         self.step_s = settings.step_s
         self.work_noise = settings.work_noise
         self.plan_params = settings.plan_params
+        self.hold_allocator_messages = settings.hold_allocator_messages
         self.ids = [v.vehicle_id for v in vehicles]
         operator = TaskManager(MCM_TASKS, _OPERATOR)
         self.created = [
@@ -293,7 +303,7 @@ class _Testbed:
             spec.east_m,
             spec.north_m,
             next_status_s=rng.uniform(0.0, period),
-            announcer=Announcer(spec.vehicle_id),
+            announcer=Announcer(spec.vehicle_id, period),
         )
 
     def run(self, max_time_s: float) -> TestbedResult:
@@ -322,7 +332,9 @@ class _Testbed:
             if deliver([agent.allocator], source, key, message, now):
                 continue
             if key == _STATUS_KEY:
-                agent.announcer.heard_status(agent.running, message)
+                agent.announcer.heard_status(
+                    agent.running, message, source=source, now_s=now, tasks=agent.tasks
+                )
             else:
                 change = agent.tasks.merge(key, message, source=source, now_s=now)
                 if change is not None:
@@ -352,16 +364,20 @@ class _Testbed:
 
     def _announce(self) -> None:
         """Every period a Status and, in the same frame, at most one TaskUpdate
-        (:class:`~d2caf.allocation.testbed_announce.Announcer`)."""
+        (:class:`~d2caf.allocation.testbed_announce.Announcer`), then the allocator's messages
+        held since the last announcement."""
         for agent in self.agents.values():
             if self.now < agent.next_status_s:
                 continue
             agent.next_status_s += self.period_s
             self._send(agent, _STATUS_KEY, _status(agent))
-            chosen = agent.announcer.choose(agent.recent, agent.running)
+            chosen = agent.announcer.choose(agent.recent, agent.running, self.now)
             update = agent.tasks.update_message(chosen) if chosen is not None else None
             if update is not None:
                 self._send(agent, TASK_UPDATE_KEY, update)
+            for out in agent.outbox.values():  # the allocator's, in the same frames if they fit
+                self._send_allocator(agent, out)
+            agent.outbox.clear()
 
     def _decide(self) -> None:
         now = self.now
@@ -378,9 +394,15 @@ class _Testbed:
                     if agent.running == decision.task_id:
                         agent.running = None
             for out in collect(agent.allocator, now):
-                self.medium.broadcast(
-                    now, agent.spec.vehicle_id, out.key, out.message, self.ids, out.bits
-                )
+                if self.hold_allocator_messages:
+                    agent.outbox[out.key] = out  # a newer state replaces one not yet sent
+                else:
+                    self._send_allocator(agent, out)
+
+    def _send_allocator(self, agent: _Agent, out: AllocatorMessage) -> None:
+        self.medium.broadcast(
+            self.now, agent.spec.vehicle_id, out.key, out.message, self.ids, out.bits
+        )
 
     def _start(self, agent: _Agent, decision: Decision, view: AllocationView) -> None:
         now, me = self.now, agent.spec.vehicle_id

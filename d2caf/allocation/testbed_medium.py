@@ -37,10 +37,15 @@ class TestbedMedium:
         # per (time, source): the message bits of each frame being filled
         self._frames: dict[tuple[float, int], list[int]] = {}
 
-    def _pack(self, now_s: float, source: int, key: str, bits: int | None = None) -> None:
+    @property
+    def capacity_bits(self) -> int:
+        """The message bits one frame carries (header, tag and CRC taken off)."""
         frame = self.frame
         capacity = 8 * (frame.frame_bytes - frame.crc_bytes - frame.tag_bytes)
-        capacity -= frame.header_bits(0)
+        return capacity - frame.header_bits(0)
+
+    def _pack(self, now_s: float, source: int, key: str, bits: int | None = None) -> None:
+        capacity = self.capacity_bits
         if bits is None:
             bits = MESSAGE_BITS.get(key, 8 * _MESSAGE_BYTES.get(key, 8))
         frames = self._frames.setdefault((now_s, source), [])

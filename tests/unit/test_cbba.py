@@ -250,7 +250,9 @@ def test_a_malformed_message_is_refused_whole() -> None:
 
 def test_the_bundle_is_sent_on_change_repeated_then_refreshed_at_a_bounded_rate() -> None:
     tasks = make_tasks([(100.0, 0.0)])
-    allocator = CbbaAllocator(warmup_periods=100, min_send_periods=0.25, refresh_periods=5)
+    allocator = CbbaAllocator(
+        warmup_periods=100, min_send_periods=0.25, refresh_periods=5, repeat_periods=1
+    )
     sent: list[float] = []
     for step in range(0, 12 * 60, 5):
         now = float(step)
@@ -260,6 +262,24 @@ def test_the_bundle_is_sent_on_change_repeated_then_refreshed_at_a_bounded_rate(
             sent.append(now)
     # at once, again one period later, then every five periods
     assert sent == [0.0, 60.0, 360.0, 660.0]
+
+
+def test_by_default_a_bundle_is_said_again_only_to_a_teammate_that_missed_it() -> None:
+    tasks = make_tasks([(100.0, 0.0)])
+    allocator = CbbaAllocator(warmup_periods=100, refresh_periods=5)
+    task = tasks[0].id.to_message()
+    sent: list[float] = []
+    for step in range(0, 4 * 60, 5):
+        now = float(step)
+        if now == 150.0:  # vehicle 2 bids later (worse) for the task: it missed our bundle
+            allocator.hear(2, BUNDLE_KEY, {"bids": [{"task_id": task, "done_tick": 500}]}, now)
+        allocator.decide(view_for(1, (0.0, 0.0), tasks, now, {1: 1.5}))
+        for message in collect(allocator, now):
+            assert message.key == BUNDLE_KEY and message.bits == 34
+            sent.append(now)
+    # at once, not again a period later; at once again when vehicle 2's bundle shows it missed it
+    assert sent == [0.0, 150.0]
+    assert allocator.beliefs[tasks[0].id].winner == 1  # the own bid is the better one
 
 
 def test_a_bundle_that_contradicts_a_better_bid_is_answered_with_a_relay() -> None:
