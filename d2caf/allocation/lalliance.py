@@ -213,7 +213,8 @@ class LAllianceAllocator(Allocator):
         running: TaskId,
     ) -> Decision | None:
         """After the warm-up, the first task taken alone against the squad plan: a YIELD when
-        the plan does not start this vehicle on it (None: keep it)."""
+        the plan with this vehicle free ends sooner by more than the margin than with it kept
+        (:mod:`~d2caf.allocation.lalliance_warmup`; None: keep it)."""
         if not self.params.lookahead:
             return None
         check = check_first_task(

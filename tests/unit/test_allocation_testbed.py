@@ -173,11 +173,12 @@ def test_the_link_carries_at_most_30_bytes_per_vehicle_per_minute(loss: float) -
 @pytest.mark.xfail(
     strict=True,
     raises=AssertionError,
-    reason="not met yet (issue 18): on small instances at no loss the squad plan's first "
-    "tasks can be slower than every vehicle's greedy solo choice (mcm_problem(60014, 3, 6): "
-    "1245 s against 985 s; about 1 instance in 12 of 2-3 vehicles x 4-6 tasks, most by one step)",
+    reason="not met yet (issue 18): on small instances at no loss the squad can be slower "
+    "than its vehicles each working solo (mcm_problem(64185, 3, 3): 600 s against 575 s; 6 of "
+    "150 instances of 2-3 vehicles x 3-6 tasks, by 5 to 35 s: first tasks two members took at "
+    "once, settled by vehicle id, and plans made on positions heard at different times)",
 )
-@example(seed=60_014, vehicles=3, tasks=6)
+@example(seed=64_185, vehicles=3, tasks=3)
 @settings(max_examples=10, phases=[Phase.explicit, Phase.generate])
 @given(
     seed=st.integers(min_value=60_000, max_value=69_999),
@@ -194,3 +195,20 @@ def test_the_squad_is_never_slower_than_its_vehicles_each_working_solo(
     solo = run_testbed(fleet, points, lambda v: SoloScheduler(), seed=seed)
     assert squad.makespan_s is not None and solo.makespan_s is not None
     assert squad.makespan_s <= solo.makespan_s
+
+
+def test_the_first_tasks_taken_alone_are_kept_unless_the_plan_gains_more_than_the_margin() -> None:
+    # mcm_problem(60014, 3, 6): every member yielded its first task after the warm-up for a
+    # plan made on positions heard at different times (1245 s against 985 s solo)
+    fleet, points = mcm_problem(60_014, vehicles=3, tasks=6)
+    squad = run_testbed(fleet, points, lambda v: LAllianceAllocator(), seed=60_014)
+    solo = run_testbed(fleet, points, lambda v: SoloScheduler(), seed=60_014)
+    assert squad.makespan_s is not None and solo.makespan_s is not None
+    assert squad.makespan_s <= solo.makespan_s
+    kept = [
+        e
+        for allocator in squad.allocators.values()
+        for e in allocator.trace.events()
+        if e.kind == "keep" and "by a switch" in e.reason
+    ]
+    assert kept  # the trace says what a switch would have gained, and the margin
