@@ -27,7 +27,7 @@ from typing import Any
 from d2caf.adapter import Prediction, TaskPhase, TaskProgress
 from d2caf.allocation.trace import MotivationTrace
 from d2caf.collaborators import Collaborator
-from d2caf.errors import UsageError
+from d2caf.errors import DecodeError, UsageError
 from d2caf.numbers import is_finite
 from d2caf.parameters import Parameter
 from d2caf.plans import PerformanceModel, PlanParams, predict_task
@@ -112,8 +112,8 @@ def teammates_from(
             try:
                 current = TaskId.from_message(c.current_task["task_id"])
                 progress = float(c.current_task.get("progress_pct", 0.0))
-            except (KeyError, TypeError, ValueError):
-                current = None
+            except (DecodeError, KeyError, TypeError, ValueError):
+                current = None  # a malformed task id: the teammate is known, its task is not
         out.append(
             Teammate(
                 vehicle_id=c.id,

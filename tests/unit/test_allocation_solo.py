@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import pytest
 
@@ -179,6 +180,26 @@ def test_teammates_from_collaborators_and_their_predictions() -> None:
     prediction = predictions[(2, tasks[0].id)]
     assert prediction.feasible
     assert prediction.duration_s == pytest.approx(200.0 / 2.0 + 300.0)  # transit + identify hold
+
+
+@pytest.mark.parametrize(
+    "current_task",
+    [
+        {"task_id": {"creator": "x", "sequence": 4}},
+        {"task_id": {"creator": 0}},
+        {"task_id": {"creator": 0, "sequence": float("inf")}},
+        {"progress_pct": 5.0},
+    ],
+)
+def test_a_status_with_a_malformed_current_task_leaves_the_teammate_without_one(
+    current_task: dict[str, Any],
+) -> None:
+    # A malformed task id raises DecodeError in TaskId.from_message: it must not stop allocation.
+    collaborators = CollaboratorManager(1, stale_after_s=100.0, lost_after_s=300.0)
+    status = {"sender": 2, "east_m": 100.0, "north_m": 0.0, "current_task": current_task}
+    collaborators.heard(2, "d2caf.Status", status, 50.0)
+    (mate,) = teammates_from(collaborators.collaborators(), MCM_TASKS, 60.0, alive_within_s=120.0)
+    assert mate.vehicle_id == 2 and mate.current_task is None
 
 
 def test_trace_explains_one_task_and_stays_bounded() -> None:
