@@ -136,8 +136,9 @@ class Application:
         )
         with contextlib.ExitStack() as opened:
             registry = CodecRegistry()
-            for name in config.message_sets:
-                registry.register_set(load_codec_set(name, plugins))
+            sets = {name: load_codec_set(name, plugins) for name in config.message_sets}
+            for codec_set in sets.values():
+                registry.register_set(codec_set)
             world = WorldModel(store if store is not None else _open_store(config))
             opened.callback(_close_quietly, world.close)
             comms = CommunicationsManager(registry, config.id)
@@ -146,7 +147,10 @@ class Application:
                 if transport is None:
                     transport = build_transport(stream_config, config, plugins)
                     opened.callback(_close_quietly, transport.close)
-                comms.add_stream(build_stream(stream_config, transport, registry, world, config.id))
+                stream_set = sets.get(stream_config.message_set)  # by key: d2caf-wide is d2caf
+                comms.add_stream(
+                    build_stream(stream_config, transport, registry, world, config.id, stream_set)
+                )
             agents: list[Agent] = []
             for agent in config.agents:
                 if dictionary is None:  # parse_config reports it; a hand-made config may not

@@ -10,7 +10,7 @@ from typing import Any
 
 from d2caf.allocation.channel import ALLOCATOR_QUEUE_POLICIES
 from d2caf.anti_entropy import DIGEST_KEY, DIGEST_QUEUE_POLICY
-from d2caf.codec import CodecRegistry
+from d2caf.codec import CodecRegistry, CodecSet
 from d2caf.comms import DataStream
 from d2caf.config import InstanceConfig, StreamConfig
 from d2caf.errors import ConfigError, PluginError
@@ -66,8 +66,12 @@ def build_stream(
     registry: CodecRegistry,
     world: WorldModel,
     local_id: int,
+    codec_set: CodecSet | None = None,
 ) -> DataStream:
-    codec_set = registry.find_set(stream.message_set)
+    """The stream: its frames of ``codec_set`` (the set its ``message_set`` key gave), else of
+    the registry's set of that name."""
+    if codec_set is None:
+        codec_set = registry.find_set(stream.message_set)
     frame_config = FrameConfig(**stream.frame)
     link_bytes = getattr(transport, "frame_bytes", None)
     if isinstance(link_bytes, int) and frame_config.frame_bytes > link_bytes:
@@ -77,9 +81,12 @@ def build_stream(
             f"its transport carries ({link_bytes}); lower it or set the transport's frame_bytes"
         )
     first = int(world.meta_get(counter_key(stream.name), 0))
-    frames = _CountingFrames(
-        world, stream.name, codec_set, frame_config, local_id=local_id, first_counter=first
-    )
+    try:
+        frames = _CountingFrames(
+            world, stream.name, codec_set, frame_config, local_id=local_id, first_counter=first
+        )
+    except ConfigError as exc:  # the frame's id width against its message set's
+        raise ConfigError(f"streams.{stream.name}.frame.{exc}") from exc
     replay = world.meta_get(replay_key(stream.name))
     if isinstance(replay, Mapping):
         frames.resume({int(k): int(v) for k, v in replay.items()})

@@ -61,6 +61,7 @@ from dataclasses import dataclass
 from typing import Any, Literal, TypeGuard
 
 from d2caf.errors import ConfigError, UsageError
+from d2caf.link.frame_config import MAX_ID_BITS
 from d2caf.numbers import is_finite
 
 __all__ = [
@@ -71,8 +72,9 @@ __all__ = [
     "TransitionCause",
 ]
 
-MAX_SQUAD_SIZE = 64
-"""The largest squad a Sync can state (6-bit instance ids)."""
+MAX_SQUAD_SIZE = 1 << MAX_ID_BITS
+"""The largest squad a Sync can state at the widest frame ids (64 at 6-bit ids, which no
+squad on them exceeds: 63 instances)."""
 
 TransitionCause = Literal[
     "start", "new_member", "member_expired", "size_mismatch", "consensus", "timeout"

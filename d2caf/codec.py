@@ -197,10 +197,14 @@ class CodecRegistry:
     def from_plugins(
         cls, set_names: Iterable[str] | None = None, plugins: PluginRegistry = default_plugins
     ) -> CodecRegistry:
-        """A registry holding the named message sets (all known sets by default)."""
+        """A registry holding the named message sets (all known sets by default: each set
+        name once, the first key's, as ``d2caf-wide`` is the ``d2caf`` set at wider ids)."""
         codec_registry = cls()
         for name in plugins.keys("codecs") if set_names is None else set_names:
-            codec_registry.register_set(load_codec_set(name, plugins))
+            codec_set = load_codec_set(name, plugins)
+            if set_names is None and codec_set.name in codec_registry._sets:
+                continue
+            codec_registry.register_set(codec_set)
         return codec_registry
 
     def register(self, codec: Codec) -> None:

@@ -20,7 +20,7 @@ from typing import Any
 
 from d2caf.codec import CodecRegistry, Message
 from d2caf.errors import EncodeError, FrameError, TransportError
-from d2caf.link.frames import BROADCAST, FrameCodec, ParsedFrame
+from d2caf.link.frames import FrameCodec, ParsedFrame
 from d2caf.link.queue import OutgoingQueues, Reason, Selection
 from d2caf.transport import Transport
 
@@ -234,10 +234,11 @@ class CommunicationsManager:
         message: Mapping[str, Any],
         *,
         now_s: float,
-        to: int = BROADCAST,
+        to: int | None = None,
         streams: Iterable[str] | None = None,
     ) -> dict[str, int]:
-        """Queue a message on every stream that carries its key (or the named ones).
+        """Queue a message on every stream that carries its key (or the named ones), for
+        instance ``to`` (``None``: every instance, each stream's broadcast id).
 
         Returns the message id per stream. The message is encoded once here, so that a value
         that cannot be encoded is refused now (``EncodeError``) rather than at sending time.
@@ -255,7 +256,11 @@ class CommunicationsManager:
                     raise EncodeError(f"stream {name!r} does not carry {key}")
                 continue
             queued[name] = stream.queues.push(
-                key, dict(message), size_bits=size_bits, now_s=now_s, destination=to
+                key,
+                dict(message),
+                size_bits=size_bits,
+                now_s=now_s,
+                destination=stream.frames.broadcast if to is None else to,
             )
         if not queued:
             raise EncodeError(f"no stream carries {key}")
@@ -324,7 +329,7 @@ class CommunicationsManager:
             return
         messages = [(item.key, item.value) for item in selection.chosen]
         destinations = {item.destination for item in selection.chosen}
-        destination = destinations.pop() if len(destinations) == 1 else BROADCAST
+        destination = destinations.pop() if len(destinations) == 1 else stream.frames.broadcast
         frame = stream.frames.build(messages, destination=destination, acks=acks)
         try:
             stream.transport.send(frame.data, now_s)

@@ -41,7 +41,7 @@ No agent means topside mode: the instance listens, relays and serves the operato
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -51,6 +51,7 @@ from d2caf.config_rpc import CurveConfig, RpcConfig, read_key_file, read_rpc, z8
 from d2caf.config_streams import StreamConfig, read_streams
 from d2caf.endpoints import endpoint_host, endpoint_is_local
 from d2caf.errors import ConfigError
+from d2caf.link.frame_config import ID_BITS, MAX_ID_BITS, broadcast_id
 from d2caf.plugins import PluginRegistry
 from d2caf.plugins import registry as default_plugins
 from d2caf.validation import Choice, Duration, Integer, Node, Text, show
@@ -90,7 +91,8 @@ _TOP_KEYS = {
     "status_period_s",
     "waterspace",
 }
-_NODE_ID = Integer(at_least=0, at_most=62)
+_NODE_ID = Integer(at_least=0, at_most=broadcast_id(MAX_ID_BITS) - 1)
+"""An instance or vehicle id at the widest frame ids; :func:`_check_ids` holds it to its streams'."""
 
 
 @dataclass(frozen=True)
@@ -181,6 +183,7 @@ def parse_config(
     if isinstance(allocator_node.value, Mapping):  # (a bare key is a plugin entry too)
         period_s = allocator_node["period_s"].read(Duration(), default=period_s)
     agents = _agents(root["agents"], plugins, instance_id)
+    _check_ids(root, instance_id, agents, streams)
     if agents and not dictionary_node.given:
         dictionary_node.fail("missing: an instance with agents needs one")
     rpc = read_rpc(root["rpc"], base, environ) if root["rpc"].present else None
@@ -212,6 +215,30 @@ def _instance(node: Node) -> tuple[int, str]:
     instance = node.mapping(known={"id", "name"})
     instance_id = instance["id"].read(_NODE_ID)
     return instance_id, instance["name"].read(Text(), default=f"instance-{instance_id}")
+
+
+def _check_ids(
+    root: Node, instance_id: int, agents: Sequence[AgentConfig], streams: Sequence[StreamConfig]
+) -> None:
+    """Every id fits the frames of every stream: below the broadcast id of its ``id_bits``
+    (without a stream, of the default 6 bits: the messages carry no more)."""
+    widths = {stream.name: stream.frame.get("id_bits", ID_BITS) for stream in streams}
+    if not all(isinstance(bits, int) for bits in widths.values()):
+        return  # a wrong id_bits (reported)
+    name = min(widths, key=lambda n: widths[n]) if widths else None
+    bits = ID_BITS if name is None else widths[name]
+    highest = broadcast_id(bits) - 1
+    setting = "the default id_bits" if name is None else f"streams.{name}.frame.id_bits"
+    why = f"{setting} is {bits}: {highest + 1} is broadcast"
+    if instance_id > highest:
+        root["instance"]["id"].fail(
+            f"expected an instance id in 0..{highest}, got {instance_id} ({why})"
+        )
+    for index, agent in enumerate(agents):
+        if agent.vehicle_id > highest:
+            root["agents"].at(f"[{index}].vehicle_id", agent.vehicle_id).fail(
+                f"expected a vehicle id in 0..{highest}, got {agent.vehicle_id} ({why})"
+            )
 
 
 def _message_sets(node: Node, plugins: PluginRegistry) -> list[str]:

@@ -43,6 +43,7 @@ _FRAME_KEYS = {
     "tag_bits",
     "replay_window",
     "max_acks",
+    "id_bits",
 }
 _QUEUE_KEYS = {"priority", "ttl_s", "max_queued", "ack", "resend_after_s", "keep"}
 

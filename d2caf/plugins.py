@@ -79,6 +79,7 @@ GROUPS: dict[str, PluginGroup] = {
             _check_callable,
             {
                 "d2caf": "d2caf_codecs.sets:d2caf_message_set",
+                "d2caf-wide": "d2caf_codecs.sets:d2caf_wide_message_set",
                 "ccl": "d2caf_codecs.ccl_messages:ccl_message_set",
                 "janus": "d2caf_codecs.janus:janus_message_set",
             },

@@ -22,27 +22,45 @@ __all__ = [
     "COUNTER_LIMIT",
     "ID_BITS",
     "MAX_ACKS",
+    "MAX_ID_BITS",
     "MAX_SOURCES",
+    "MIN_ID_BITS",
     "FrameConfig",
+    "broadcast_id",
     "crc_function",
     "crc_names",
     "is_plain_int",
 ]
 
-BROADCAST: Final = 63
-"""Destination id meaning every instance on the link (never a source id)."""
+ID_BITS: Final = 6
+"""The default width of an instance id in a frame header (:attr:`FrameConfig.id_bits`)."""
 
-MAX_SOURCES: Final = 64
-"""Instance ids are 6 bits: per-source state never holds more entries than this."""
+MIN_ID_BITS: Final = 2
+MAX_ID_BITS: Final = 16
+"""The widths :attr:`FrameConfig.id_bits` may take."""
+
+
+def broadcast_id(id_bits: int) -> int:
+    """The destination id meaning every instance on a link of ``id_bits``-bit ids: all ones.
+
+    It is never a source id, so instance ids are ``0 .. broadcast_id(id_bits) - 1``."""
+    return (1 << id_bits) - 1
+
+
+BROADCAST: Final = broadcast_id(ID_BITS)
+"""Destination id meaning every instance on a link of 6-bit ids, the default (never a source
+id); a link of wider ids has :attr:`FrameConfig.broadcast`."""
+
+MAX_SOURCES: Final = BROADCAST + 1
+"""Instance ids of the default width are 6 bits: per-source state never holds more entries
+than this (:attr:`FrameConfig.max_sources` at other widths)."""
 
 COUNTER_BITS_FULL: Final = 32
 """Width of the full frame counter (what the tag covers); the wire carries its low bits."""
 
-ID_BITS = 6
 ACK_COUNT_BITS = 2
 MAX_ACKS = (1 << ACK_COUNT_BITS) - 1
 COUNTER_LIMIT = 1 << COUNTER_BITS_FULL
-_FIXED_HEADER_BITS = 2 * ID_BITS + ACK_COUNT_BITS
 
 
 def crc_names() -> list[str]:
@@ -111,6 +129,14 @@ class FrameConfig:
     per forged frame.
     """
 
+    id_bits: int = ID_BITS
+    """Width of the source, destination and acked-source ids in the header (2..16).
+
+    6 (the default) carries instances 0..62, 63 being :attr:`broadcast`; a squad beyond 62
+    instances needs wider ids, and a message set whose id fields carry them (``d2caf-wide``
+    for 7 bits: see docs/link-layer.md, "Squads beyond 62 instances"). Every instance of a link
+    must use the same width: the message set's fingerprint tells the sets apart."""
+
     def __post_init__(self) -> None:
         # in this order: the first problem found is the one reported
         self._check_integers()
@@ -127,12 +153,15 @@ class FrameConfig:
             "replay_window",
             "max_acks",
             "resync_epochs",
+            "id_bits",
         ):
             value = getattr(self, name)
             if not is_plain_int(value):
                 raise ConfigError(f"{name}: must be an integer, got {value!r}")
 
     def _check_counters(self) -> None:
+        if not MIN_ID_BITS <= self.id_bits <= MAX_ID_BITS:
+            raise ConfigError(f"id_bits: {self.id_bits} is not in {MIN_ID_BITS}..{MAX_ID_BITS}")
         if not 0 <= self.fingerprint_bits <= 32:
             raise ConfigError(f"fingerprint_bits: {self.fingerprint_bits} is not in 0..32")
         if not 1 <= self.counter_bits <= COUNTER_BITS_FULL:
@@ -195,6 +224,7 @@ class FrameConfig:
         crc: str = "crc-32",
         replay_window: int = 1024,
         max_acks: int = 3,
+        id_bits: int = ID_BITS,
     ) -> FrameConfig:
         """A configuration for IP links: larger frames and counters, tags of at least 64 bits."""
         if tag_bits < 64:
@@ -208,7 +238,19 @@ class FrameConfig:
             tag_bits=tag_bits,
             replay_window=replay_window,
             max_acks=max_acks,
+            id_bits=id_bits,
         )
+
+    @property
+    def broadcast(self) -> int:
+        """The destination id meaning every instance: all ones of :attr:`id_bits`."""
+        return broadcast_id(self.id_bits)
+
+    @property
+    def max_sources(self) -> int:
+        """How many source ids the header carries (``0 .. broadcast - 1``, and the broadcast
+        id, which a receiver refuses as a source): what per-source state is bounded by."""
+        return 1 << self.id_bits
 
     @property
     def authenticated(self) -> bool:
@@ -226,5 +268,6 @@ class FrameConfig:
 
     def header_bits(self, n_acks: int = 0) -> int:
         """Bits of a frame header carrying ``n_acks`` acks."""
-        counter = self.counter_bits
-        return _FIXED_HEADER_BITS + self.fingerprint_bits + counter + n_acks * (ID_BITS + counter)
+        counter, ids = self.counter_bits, self.id_bits
+        fixed = 2 * ids + ACK_COUNT_BITS + self.fingerprint_bits + counter
+        return fixed + n_acks * (ids + counter)

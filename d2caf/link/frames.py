@@ -3,17 +3,24 @@
 A frame is at most ``frame_bytes`` long (32 at Micro-Modem rate 0). Bits are sent most
 significant first; header and messages are contiguous, with no padding between them::
 
-    bit 0       6       12           12+F           12+F+C     14+F+C
+    bit 0       I       2I           2I+F           2I+F+C     2I+2+F+C
     +-------+-------+-------------+--------------+----------+----------------------------+
     | source| dest. | fingerprint | counter, low | ack count| ack count x (source,       |
-    |   6   |   6   |      F      |    C bits    |    2     |   counter low): 6 + C each |
+    |   I   |   I   |      F      |    C bits    |    2     |   counter low): I + C each |
     +-------+-------+-------------+--------------+----------+----------------------------+
     | messages back to back (the message set's own headers tell them apart) | 0-7 zero bits |
     +-----------------------------------------------------------------------+--------------+
     | tag: tag_bits/8 bytes, only with auth_key | CRC over every byte before it, big-endian |
     +-------------------------------------------+-------------------------------------------+
 
-- ``dest.`` 63 (:data:`BROADCAST`) is every instance; source ids are 0..62.
+- ``I`` is :attr:`FrameConfig.id_bits`, 6 by default. ``dest.`` all ones (63 at 6 bits,
+  :data:`BROADCAST`; :attr:`FrameConfig.broadcast` at any width) is every instance; source ids
+  are 0..62 at 6 bits, ``0 .. 2**I - 2`` at ``I``. At any other width than 6 the CRC is
+  computed over one byte more, ahead of the frame: ``I``. A receiver of another width would
+  read the fields at other places, so it must not read the frame at all: to it the CRC is
+  wrong, for every frame of every CRC of crcmod's list (a CRC's step over a byte is one to one,
+  so the two registers never meet again), and the frame is refused (``crc``). The 6-bit frames
+  stay what they were, byte for byte. Without a CRC only the fingerprint bits tell.
 - ``fingerprint``: the first F bits of the message set's SHA-256 fingerprint, so that an instance
   with another message set refuses the frame (reason ``"fingerprint"``) instead of misreading it.
   With F = 4 one foreign set in 16 shares the bits; it is then refused by its tag or its body, or
@@ -27,7 +34,7 @@ significant first; header and messages are contiguous, with no padding between t
   padding bytes + the full counter as 4 bytes big-endian). The full counter is signed but not
   sent, so a frame replayed after the counter wraps does not verify.
 
-Defaults (F = 4, C = 8): a 26-bit header, 14 bits more per ack, a 2-byte CRC-16 and, with
+Defaults (I = 6, F = 4, C = 8): a 26-bit header, 14 bits more per ack, a 2-byte CRC-16 and, with
 authentication, a 4-byte tag: 214 bits of messages per 32-byte frame, 182 with the tag.
 
 Receiving (:meth:`FrameCodec.parse`) checks, in this order: size, CRC, header, fingerprint, the
@@ -66,6 +73,7 @@ from d2caf.link.frame_config import (
     MAX_ACKS,
     MAX_SOURCES,
     FrameConfig,
+    broadcast_id,
     crc_function,
     crc_names,
     is_plain_int,
@@ -80,6 +88,7 @@ __all__ = [
     "FrameConfig",
     "FrameHeader",
     "ParsedFrame",
+    "broadcast_id",
     "crc_names",
 ]
 
@@ -93,21 +102,23 @@ class FrameHeader:
     """The header of a frame.
 
     ``counter`` is the full 32-bit frame counter (reconstructed by a receiver); ``acks`` are
-    ``(acked source, acked counter's low counter_bits bits)``.
+    ``(acked source, acked counter's low counter_bits bits)``; ``broadcast`` is the all-ones id
+    of the link's id width (:attr:`FrameConfig.broadcast`).
     """
 
     source: int
     destination: int
     counter: int
     acks: tuple[Ack, ...] = ()
+    broadcast: int = BROADCAST
 
     @property
     def is_broadcast(self) -> bool:
-        return self.destination == BROADCAST
+        return self.destination == self.broadcast
 
     def is_for(self, instance_id: int) -> bool:
         """Whether the frame is addressed to ``instance_id`` (or to everyone)."""
-        return self.destination in (BROADCAST, instance_id)
+        return self.destination in (self.broadcast, instance_id)
 
 
 @dataclass(frozen=True)
@@ -157,7 +168,12 @@ class FrameCodec:
 
     One object per link: it owns the outgoing frame counter (starting at ``first_counter``;
     persist :attr:`next_counter` across restarts when frames are authenticated) and the replay
-    window of every source heard (at most :data:`MAX_SOURCES`).
+    window of every source heard (at most :attr:`FrameConfig.max_sources`, :data:`MAX_SOURCES`
+    at the default 6-bit ids).
+
+    A message set may say which id width its id fields carry (an ``id_bits`` attribute, as the
+    shipped ``d2caf`` and ``d2caf-wide`` sets do): a frame configuration of another width is
+    refused here, since ids the header carries could not be said in the messages.
     """
 
     def __init__(
@@ -169,8 +185,19 @@ class FrameCodec:
         first_counter: int = 0,
     ) -> None:
         config = FrameConfig() if config is None else config
-        if not is_plain_int(local_id) or not 0 <= local_id < BROADCAST:
-            raise ConfigError(f"local_id: {local_id!r} is not an instance id (0..{BROADCAST - 1})")
+        broadcast = config.broadcast
+        if not is_plain_int(local_id) or not 0 <= local_id < broadcast:
+            raise ConfigError(
+                f"local_id: {local_id!r} is not an instance id (0..{broadcast - 1} with "
+                f"id_bits {config.id_bits})"
+            )
+        set_id_bits = getattr(codec_set, "id_bits", None)
+        if set_id_bits is not None and set_id_bits != config.id_bits:
+            raise ConfigError(
+                f"id_bits: the frames carry {config.id_bits}-bit ids, message set "
+                f"{codec_set.name!r} carries {set_id_bits}-bit ones; use the same width "
+                "(the d2caf-wide set for 7 bits)"
+            )
         if not is_plain_int(first_counter) or not 0 <= first_counter < COUNTER_LIMIT:
             raise ConfigError(f"first_counter: {first_counter!r} is not in 0..2**32 - 1")
         fingerprint_width = 4 * len(codec_set.fingerprint)
@@ -181,6 +208,8 @@ class FrameCodec:
             )
         self._codec_set = codec_set
         self._config = config
+        self._broadcast = broadcast
+        self._id_bits = config.id_bits
         self._local_id = local_id
         self._next_counter = first_counter
         self._fingerprint = int(codec_set.fingerprint, 16) >> (
@@ -190,6 +219,9 @@ class FrameCodec:
             None if config.crc == "none" else crc_function(config.crc)
         )
         self._crc_bytes = config.crc_bytes
+        # ids of another width than the default's: the CRC starts from the width, so that a
+        # receiver of another width finds the CRC wrong, every frame (docs/link-layer.md)
+        self._crc_prefix = b"" if config.id_bits == ID_BITS else bytes([config.id_bits])
         self._tag_bytes = config.tag_bytes
         self._auth_key = config.auth_key or b""  # used only when _tag_bytes is not 0
         self._modulus = 1 << config.counter_bits
@@ -211,6 +243,11 @@ class FrameCodec:
     @property
     def local_id(self) -> int:
         return self._local_id
+
+    @property
+    def broadcast(self) -> int:
+        """The destination id meaning every instance on this link (:attr:`FrameConfig.broadcast`)."""
+        return self._broadcast
 
     @property
     def next_counter(self) -> int:
@@ -242,7 +279,7 @@ class FrameCodec:
         """
         full_window = (1 << self._config.replay_window) - 1  # unknown: refuse all of the window
         for source, counter in highest.items():
-            if not is_plain_int(source) or not 0 <= source < BROADCAST:
+            if not is_plain_int(source) or not 0 <= source < self._broadcast:
                 raise ConfigError(f"replay state: {source!r} is not a source id")
             if not is_plain_int(counter) or not 0 <= counter < COUNTER_LIMIT:
                 raise ConfigError(f"replay state[{source}]: counter {counter!r} is not 32-bit")
@@ -254,18 +291,20 @@ class FrameCodec:
         self,
         messages: Sequence[tuple[str, Mapping[str, Any]]],
         *,
-        destination: int = BROADCAST,
+        destination: int | None = None,
         acks: Sequence[Ack] = (),
     ) -> Frame:
         """The next frame: ``messages`` back to back, the next counter, ``acks`` of others' frames.
 
-        ``acks`` are ``(source, counter)``; only the counter's low bits are sent. Raises
+        ``destination`` ``None`` is every instance (:attr:`broadcast`). ``acks`` are ``(source, counter)``; only the counter's low bits are sent. Raises
         ``EncodeError`` if a value does not encode or the messages do not fit (with the sizes);
         the counter moves only when a frame is built.
         """
         config = self._config
-        if not is_plain_int(destination) or not 0 <= destination <= BROADCAST:
-            raise EncodeError(f"destination: {destination!r} is not in 0..{BROADCAST}")
+        if destination is None:
+            destination = self._broadcast
+        if not is_plain_int(destination) or not 0 <= destination <= self._broadcast:
+            raise EncodeError(f"destination: {destination!r} is not in 0..{self._broadcast}")
         wire_acks = self._wire_acks(acks)
         n_acks = len(wire_acks)
         body, body_bits = self._codec_set.encode_many_bits(messages)
@@ -291,12 +330,14 @@ class FrameCodec:
         if self._tag_bytes:
             data += self._tag(data, counter)
         if self._crc is not None:
-            data += self._crc(data).to_bytes(self._crc_bytes, "big")
+            data += self._crc(self._crc_prefix + data).to_bytes(self._crc_bytes, "big")
 
         self._next_counter = counter + 1
         return Frame(
             data=data,
-            header=FrameHeader(self._local_id, destination, counter, tuple(wire_acks)),
+            header=FrameHeader(
+                self._local_id, destination, counter, tuple(wire_acks), self._broadcast
+            ),
             messages=tuple(messages),
             header_bits=header_bits,
             body_bits=body_bits,
@@ -311,8 +352,10 @@ class FrameCodec:
         mask = self._modulus - 1
         wire_acks: list[Ack] = []
         for index, (source, counter) in enumerate(acks):
-            if not is_plain_int(source) or not 0 <= source < BROADCAST:
-                raise EncodeError(f"acks[{index}]: source {source!r} is not in 0..{BROADCAST - 1}")
+            if not is_plain_int(source) or not 0 <= source < self._broadcast:
+                raise EncodeError(
+                    f"acks[{index}]: source {source!r} is not in 0..{self._broadcast - 1}"
+                )
             if not is_plain_int(counter) or not 0 <= counter < COUNTER_LIMIT:
                 raise EncodeError(f"acks[{index}]: counter {counter!r} is not in 0..2**32 - 1")
             wire_acks.append((source, counter & mask))
@@ -321,12 +364,12 @@ class FrameCodec:
     def _header_value(self, destination: int, counter: int, wire_acks: Sequence[Ack]) -> int:
         """The header's bits, as an integer of ``header_bits(len(wire_acks))`` bits."""
         counter_bits = self._config.counter_bits
-        value = (self._local_id << ID_BITS) | destination
+        value = (self._local_id << self._id_bits) | destination
         value = (value << self._config.fingerprint_bits) | self._fingerprint
         value = (value << counter_bits) | (counter & (self._modulus - 1))
         value = (value << ACK_COUNT_BITS) | len(wire_acks)
         for source, low in wire_acks:
-            value = (((value << ID_BITS) | source) << counter_bits) | low
+            value = (((value << self._id_bits) | source) << counter_bits) | low
         return value
 
     def acked_counters(self, parsed: ParsedFrame) -> list[int]:
@@ -370,13 +413,14 @@ class FrameCodec:
         if self._crc is not None:
             crc_end = size - self._crc_bytes
             sent = int.from_bytes(data[crc_end:], "big")
-            computed = self._crc(data[:crc_end])
+            computed = self._crc(self._crc_prefix + data[:crc_end])
             if sent != computed:
                 width = 2 * self._crc_bytes
                 raise FrameError(
                     "crc",
                     f"{config.crc} {sent:0{width}x} does not match the {crc_end} bytes before it "
-                    f"({computed:0{width}x})",
+                    f"({computed:0{width}x}; a frame of another protocol, or of another "
+                    f"id width than {config.id_bits})",
                 )
 
         nbits = 8 * signed_end
@@ -393,7 +437,8 @@ class FrameCodec:
             messages = self._codec_set.decode_many_bits(value, nbits, header_bits)
         except DecodeError as exc:
             raise FrameError("body", f"source {source} counter {counter}: {exc}") from exc
-        return ParsedFrame(FrameHeader(source, destination, counter, acks), messages)
+        header = FrameHeader(source, destination, counter, acks, self._broadcast)
+        return ParsedFrame(header, messages)
 
     def _read_header(self, value: int, nbits: int) -> tuple[int, int, int, tuple[Ack, ...], int]:
         """``(source, destination, counter low bits, acks, header bits)`` of a frame's bits."""
@@ -407,10 +452,11 @@ class FrameCodec:
         top >>= counter_bits
         fingerprint = top & ((1 << fingerprint_bits) - 1)
         top >>= fingerprint_bits
-        destination = top & BROADCAST
-        source = top >> ID_BITS
-        if source == BROADCAST:
-            raise FrameError("header", f"source id {BROADCAST} is the broadcast address")
+        broadcast = self._broadcast
+        destination = top & broadcast
+        source = top >> self._id_bits
+        if source == broadcast:
+            raise FrameError("header", f"source id {broadcast} is the broadcast address")
         if n_acks > config.max_acks:
             raise FrameError(
                 "header", f"source {source}: {n_acks} acks, more than max_acks {config.max_acks}"
@@ -423,12 +469,12 @@ class FrameCodec:
                 f"the frame has {nbits} before its tag and CRC",
             )
         acks: list[Ack] = []
-        ack_bits = ID_BITS + counter_bits
+        ack_bits = self._id_bits + counter_bits
         for index in range(n_acks):
             ack = (value >> (nbits - fixed - (index + 1) * ack_bits)) & ((1 << ack_bits) - 1)
             acked = ack >> counter_bits
-            if acked == BROADCAST:
-                raise FrameError("header", f"source {source}: an ack names source {BROADCAST}")
+            if acked == broadcast:
+                raise FrameError("header", f"source {source}: an ack names source {broadcast}")
             acks.append((acked, ack & (self._modulus - 1)))
         if fingerprint != self._fingerprint:
             width = config.fingerprint_bits
@@ -474,7 +520,7 @@ class FrameCodec:
     def _accept(self, source: int, counter: int) -> None:
         """Record ``counter`` in the source's replay window, or refuse it as a replay."""
         window = self._windows.get(source)
-        if window is None:  # keyed by a 6-bit id: never more than MAX_SOURCES windows
+        if window is None:  # keyed by an id_bits id: never more than max_sources windows
             self._windows[source] = _ReplayWindow(counter, 1)
             return
         size = self._config.replay_window

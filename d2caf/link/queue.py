@@ -34,6 +34,7 @@ from types import MappingProxyType
 from typing import Any, Literal
 
 from d2caf.errors import ConfigError, UsageError
+from d2caf.link.frame_config import BROADCAST as _BROADCAST
 from d2caf.link.knapsack import EXACT_LIMIT, knapsack
 from d2caf.numbers import is_finite
 
@@ -48,8 +49,10 @@ __all__ = [
     "Selection",
 ]
 
-BROADCAST = 63
-"""The destination that means every instance (the frame header's all-ones 6-bit address)."""
+BROADCAST = _BROADCAST
+"""The destination that means every instance on a link of 6-bit ids (the frame header's all-ones
+address); a stream of another id width queues its own
+(:attr:`d2caf.link.frames.FrameCodec.broadcast`)."""
 
 Keep = Literal["newest", "oldest"]
 """Which messages a full queue keeps when another one arrives."""

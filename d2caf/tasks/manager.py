@@ -32,7 +32,7 @@ from d2caf.tasks.states import (
     MAX_PRIORITY,
     MAX_REASON,
     MAX_SEQUENCE,
-    MAX_VEHICLE,
+    MAX_VEHICLE_ID,
     TASK_KEY,
     TASK_UPDATE_KEY,
     TRANSITIONS,
@@ -51,7 +51,7 @@ __all__ = ["TaskManager"]
 class TaskManager(TaskTrees):
     """The tasks of one instance: local transitions out, merged network updates in.
 
-    ``local_id`` (0..63) is the instance id: it creates tasks as ``(local_id, sequence)`` and is the
+    ``local_id`` (0..MAX_VEHICLE_ID) is the instance id: it creates tasks as ``(local_id, sequence)`` and is the
     default ``vehicle`` of local transitions (an instance acting for other vehicles, e.g. a gateway
     in detached mode, passes theirs). The state table is in :mod:`d2caf.tasks.states`, the merge
     order in :mod:`d2caf.tasks.merge`.
@@ -463,8 +463,8 @@ class TaskManager(TaskTrees):
 
 
 def _check_vehicle(vehicle: int, name: str) -> None:
-    if not 0 <= vehicle <= MAX_VEHICLE:
-        raise UsageError(f"{name} {vehicle} is not in 0..{MAX_VEHICLE}")
+    if not 0 <= vehicle <= MAX_VEHICLE_ID:
+        raise UsageError(f"{name} {vehicle} is not in 0..{MAX_VEHICLE_ID}")
 
 
 def _progress(task_id: TaskId, progress_pct: float) -> float:

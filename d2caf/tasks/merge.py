@@ -33,6 +33,7 @@ from d2caf.tasks.states import (
     EPOCHS,
     MAX_REASON,
     MAX_VEHICLE,
+    MAX_VEHICLE_ID,
     TASK_UPDATE_KEY,
     WIRE_STATES,
     Cause,
@@ -189,8 +190,8 @@ def status_from_update(message: Mapping[str, Any]) -> tuple[TaskId, TaskStatus]:
         reason = None if reason is None else int(reason)
     except (TypeError, ValueError, OverflowError) as exc:  # int(inf) overflows
         raise DecodeError(f"{where}: {exc}") from exc
-    if not 0 <= vehicle <= MAX_VEHICLE:
-        raise DecodeError(f"{where}: vehicle {vehicle} is not in 0..{MAX_VEHICLE}")
+    if not 0 <= vehicle <= MAX_VEHICLE_ID:
+        raise DecodeError(f"{where}: vehicle {vehicle} is not in 0..{MAX_VEHICLE_ID}")
     if not 0 <= epoch < EPOCHS:
         raise DecodeError(f"{where}: epoch {epoch} is not in 0..{EPOCHS - 1}")
     if not 0.0 <= progress <= 100.0:

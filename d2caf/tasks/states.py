@@ -28,6 +28,7 @@ from enum import IntEnum, StrEnum
 from typing import Any
 
 from d2caf.errors import DecodeError, UsageError
+from d2caf.link.frame_config import MAX_ID_BITS, broadcast_id
 
 __all__ = [
     "EPOCHS",
@@ -38,6 +39,7 @@ __all__ = [
     "MAX_REASON",
     "MAX_SEQUENCE",
     "MAX_VEHICLE",
+    "MAX_VEHICLE_ID",
     "TASK_KEY",
     "TASK_UPDATE_KEY",
     "TRANSITIONS",
@@ -51,9 +53,14 @@ __all__ = [
 TASK_KEY = "d2caf.Task"
 TASK_UPDATE_KEY = "d2caf.TaskUpdate"
 
-MAX_CREATOR = 63
+MAX_CREATOR = broadcast_id(MAX_ID_BITS)
+"""Instance ids up to the widest frame ids (63 at the default 6 bits): the message set of a
+squad's links bounds them further (``d2caf`` 63, ``d2caf-wide`` 127)."""
 MAX_SEQUENCE = 1023
+MAX_VEHICLE_ID = MAX_CREATOR
 MAX_VEHICLE = 63
+"""The vehicle an open task's status names on the wire (``d2caf.TaskUpdate.vehicle``): the
+6-bit all-ones, which every shipped message set carries."""
 EPOCHS = 16  # TaskUpdate.epoch is 4 bits
 MAX_PRIORITY = 7
 MAX_PARAMETER = 1023
@@ -62,7 +69,7 @@ MAX_REASON = 15
 
 @dataclass(frozen=True, order=True)
 class TaskId:
-    """A task's squad-wide identity: the creating instance (0..63) and its counter (0..1023)."""
+    """A task's squad-wide identity: the creating instance (0..MAX_CREATOR) and its counter (0..1023)."""
 
     creator: int
     sequence: int

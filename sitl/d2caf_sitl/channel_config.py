@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from d2caf.errors import ConfigError, TransportError
-from d2caf.link.frames import BROADCAST
+from d2caf.link.frame_config import MAX_ID_BITS, broadcast_id
 from d2caf.validation import Boolean, Integer, Kind, ListOf, Real, show
 from d2caf_sitl.checks import check_fields
 
@@ -33,8 +33,8 @@ __all__ = [
 _POSITIVE = Real(above=0.0)
 _NOT_NEGATIVE = Real(at_least=0.0)
 _PROBABILITY = Real(at_least=0.0, at_most=1.0)
-_NODE = Integer(at_least=0, at_most=BROADCAST - 1)
-"""A node id: a frame header's source id (63 is broadcast)."""
+_NODE = Integer(at_least=0, at_most=broadcast_id(MAX_ID_BITS) - 1)
+"""A node id: a frame header's source id, at any id width (all ones is broadcast)."""
 
 
 def _require(condition: bool, name: str, what: str, value: object) -> None:

@@ -18,6 +18,7 @@ from dataclasses import fields
 from typing import Any
 
 from d2caf.errors import ConfigError
+from d2caf.link.frame_config import MAX_ID_BITS
 from d2caf.validation import Integer, Node
 from d2caf_sitl.channel_config import (
     Blackout,
@@ -27,12 +28,13 @@ from d2caf_sitl.channel_config import (
     TdmaSchedule,
 )
 from d2caf_sitl.checks import build_from
-from d2caf_sitl.scenario_bounds import NODE_IDS
+from d2caf_sitl.scenario_bounds import node_ids
 
 __all__ = ["channel_config_from_mapping", "read_channel"]
 
-_NODE = Integer(at_least=NODE_IDS[0] - 1, at_most=NODE_IDS[1])
-"""A node id as the channel model takes it (0 too: the model numbers nodes from 0)."""
+_NODE = Integer(at_least=0, at_most=node_ids(MAX_ID_BITS)[1])
+"""A node id as the channel model takes it (0 too: the model numbers nodes from 0), at any id
+width (a scenario holds its vehicles' to its own, :mod:`d2caf_sitl.scenario_bounds`)."""
 
 
 def channel_config_from_mapping(

@@ -202,7 +202,9 @@ class _Planner:
         for name, agents in instance_agents(scenario).items():
             self._agents_instance(name, agents)
         # the topside: no agent, near the first gateway (or the first vehicle)
-        topside = instance_document(anchor, [], layout.options, frame_bytes=self.frame_bytes)
+        topside = instance_document(
+            anchor, [], layout.options, frame_bytes=self.frame_bytes, id_bits=scenario.id_bits
+        )
         topside["instance"] = {"id": self.topside_node, "name": layout.topside}
         topside.pop("allocator", None)
         topside.pop("agents", None)
@@ -235,7 +237,13 @@ class _Planner:
     def _agents_instance(self, name: str, agents: list[VehicleConfig]) -> None:
         layout = self.layout
         owner = layout.scenario.vehicle(name)
-        document = instance_document(owner, agents, layout.options, frame_bytes=self.frame_bytes)
+        document = instance_document(
+            owner,
+            agents,
+            layout.options,
+            frame_bytes=self.frame_bytes,
+            id_bits=layout.scenario.id_bits,
+        )
         if layout.scenario.waterspace is not None:
             document["waterspace"] = layout.scenario.waterspace.instance_section()
         for entry, vehicle in zip(document["agents"], agents, strict=True):

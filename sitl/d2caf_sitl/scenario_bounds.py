@@ -15,9 +15,12 @@ pymavlink's ``struct.error``). The limits, narrowest first, and where they come 
 * **Depth**: 0 to 1000 m (``d2caf.Status.depth_m``); a CAN vehicle 0 to 409.5 m (its
   ``GOTO.depth_m`` in ``d2caf_can_vehicle.dbc``).
 * **Heading**: [0, 360) degrees, one turn, as every message carries it.
-* **Node ids**: 1 to 62. A frame header's source id is 6 bits and 63 is broadcast
-  (:data:`d2caf.link.frames.BROADCAST`), an instance id is 0 to 62, and MAVLink's system id 0
-  addresses every system.
+* **Node ids**: 1 to 62 with the default 6-bit ids: a frame header's source id is 6 bits and
+  63 is broadcast (:data:`d2caf.link.frames.BROADCAST`), an instance id is 0 to 62, and
+  MAVLink's system id 0 addresses every system. A scenario of ``id_bits: 7`` runs on 7-bit ids
+  (the frames' :attr:`~d2caf.link.frames.FrameConfig.id_bits` and the ``d2caf-wide`` message
+  set): node ids 1 to 126 (:func:`node_ids`); MAVLink's system id (0 to 255) and CCL's modem
+  addresses carry those too.
 * **The survey task** (the area cut into one strip per survey vehicle): ``d2caf.Task``'s area
   carries at most 4092 m a side, and its parameter, the lane spacing in whole metres
   (:data:`LANE_SPACING_PER_SONAR_RANGE` times the sonar's range), at most 1023.
@@ -33,7 +36,7 @@ from __future__ import annotations
 from typing import Final
 
 from d2caf.errors import ConfigError
-from d2caf.link.frames import BROADCAST
+from d2caf.link.frame_config import ID_BITS, broadcast_id
 
 __all__ = [
     "CAN_MAX_DEPTH_M",
@@ -45,9 +48,11 @@ __all__ = [
     "MAX_DEPTH_M",
     "MAX_LANE_SPACING_M",
     "MAX_SURVEY_SIDE_M",
+    "MESSAGE_SETS",
     "NODE_IDS",
     "POSITION_M",
     "contact_parameter",
+    "node_ids",
 ]
 
 POSITION_M: Final = (-32768.0, 32766.0)
@@ -67,8 +72,18 @@ CCL_SPEED_CODES: Final = (1, 127)
 """The speed codes of ``MDAT_REDIRECT`` (an int8 of m/s x 30): a detached vehicle's cruise
 rounds to one of them."""
 
-NODE_IDS: Final = (1, BROADCAST - 1)
-"""Lowest and highest node id (a frame header's source, an instance id, a MAVLink system)."""
+MESSAGE_SETS: Final = {ID_BITS: "d2caf", 7: "d2caf-wide"}
+"""The shipped message set of each id width a scenario may run on (its ``id_bits``)."""
+
+
+def node_ids(id_bits: int = ID_BITS) -> tuple[int, int]:
+    """Lowest and highest node id of a squad on ``id_bits``-bit ids (a frame header's source,
+    an instance id, a MAVLink system): 1 to the broadcast id less one."""
+    return 1, broadcast_id(id_bits) - 1
+
+
+NODE_IDS: Final = node_ids(ID_BITS)
+"""Lowest and highest node id at the default 6-bit ids: 1 and 62."""
 
 MAX_SURVEY_SIDE_M: Final = 4092.0
 """Widest and longest survey strip (``d2caf.Task.area``)."""

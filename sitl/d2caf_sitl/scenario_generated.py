@@ -4,9 +4,10 @@
 :mod:`d2caf_sitl.scenario`, as a mapping for :func:`~d2caf_sitl.scenario.load_scenario`) for any
 number of vehicles: the sea area and the mines grow with the squad, so that each vehicle has as
 much to do as in the shipped ``squad20`` (12 km² and 30 mines for 20 vehicles, 3 of them
-surveying). A gateway buoy comes on top of the vehicles. The message set bounds the size: node
-ids stop at 62 (:data:`d2caf_sitl.scenario_bounds.NODE_IDS`), so 61 vehicles and the gateway is
-the largest squad that loads.
+surveying). A gateway buoy comes on top of the vehicles. The id width bounds the size: a squad
+of up to 61 vehicles and its gateway runs on 6-bit ids (node ids 1..62, the ``d2caf`` message
+set), a larger one on 7-bit ids (``id_bits: 7``, the ``d2caf-wide`` set: up to 125 vehicles;
+:func:`d2caf_sitl.scenario_bounds.node_ids`).
 """
 
 from __future__ import annotations
@@ -15,18 +16,22 @@ import math
 from typing import Any
 
 from d2caf.errors import UsageError
-from d2caf_sitl.scenario_bounds import NODE_IDS
+from d2caf_sitl.scenario_bounds import MESSAGE_SETS, NODE_IDS, node_ids
 
 __all__ = [
     "AREA_PER_VEHICLE_M2",
+    "LARGEST_NARROW_SQUAD",
     "LARGEST_SQUAD",
     "MINES_PER_VEHICLE",
     "SURVEY_SHARE",
     "generated_scenario",
 ]
 
-LARGEST_SQUAD = NODE_IDS[1] - 1
-"""The most vehicles a generated squad can have (one node id goes to the gateway)."""
+LARGEST_NARROW_SQUAD = NODE_IDS[1] - 1
+"""The most vehicles a generated squad on 6-bit ids has (one node id goes to the gateway)."""
+
+LARGEST_SQUAD = node_ids(max(MESSAGE_SETS))[1] - 1
+"""The most vehicles a generated squad can have: on the widest shipped ids, with a gateway."""
 
 AREA_PER_VEHICLE_M2 = 600_000.0
 MINES_PER_VEHICLE = 1.5
@@ -43,11 +48,16 @@ def generated_scenario(
     mines_per_vehicle: float = MINES_PER_VEHICLE,
     duration_s: float = 28800.0,
     seed: int = 1,
+    id_bits: int | None = None,
 ) -> dict[str, Any]:
     """A scenario document for ``vehicles`` vehicles (and one gateway buoy) at fixed work per
     vehicle: ``area_per_vehicle_m2`` of sea (3 km north-south, wider as the squad grows, or a
     square when that is smaller) and ``mines_per_vehicle`` mines; 15 % of the vehicles survey,
-    the others reacquire and identify (MAVLink and CAN in turn). Every node has a TDMA slot."""
+    the others reacquire and identify (MAVLink and CAN in turn). Every node has a TDMA slot.
+
+    ``id_bits`` (default: the narrowest shipped width that carries the squad, 6 up to
+    :data:`LARGEST_NARROW_SQUAD` vehicles, else 7) is the scenario's; a squad wider than its ids
+    is refused when the scenario loads, naming the node id and the limit."""
     if vehicles < 2:
         raise UsageError(f"vehicles: at least 2 (one survey, one reacquisition), got {vehicles}")
     area_m2 = area_per_vehicle_m2 * vehicles
@@ -98,8 +108,11 @@ def generated_scenario(
     )
     for node_id, entry in enumerate(entries, start=1):
         entry["node_id"] = node_id
+    if id_bits is None:
+        id_bits = min(MESSAGE_SETS) if vehicles <= LARGEST_NARROW_SQUAD else max(MESSAGE_SETS)
     return {
         "name": f"generated-{vehicles}",
+        "id_bits": id_bits,
         "seed": seed,
         "duration_s": duration_s,
         "area": {

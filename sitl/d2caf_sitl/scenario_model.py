@@ -114,6 +114,9 @@ class Scenario:
     squad decomposes: :mod:`d2caf_sitl.clearance`)."""
     waterspace: ScenarioWaterspace | None = None
     """Waterspace management and its measures (the ``waterspace`` section); None: neither."""
+    id_bits: int = 6
+    """Width of the instance ids on the squad's links (6: the ``d2caf`` message set, node ids
+    1..62; 7: ``d2caf-wide``, 1..126; :mod:`d2caf_sitl.scenario_bounds`)."""
 
     def vehicle(self, name: str) -> VehicleConfig:
         for v in self.vehicles:

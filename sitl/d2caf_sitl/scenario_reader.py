@@ -29,8 +29,9 @@ from d2caf_sitl.scenario_bounds import (
     MAX_DEPTH_M,
     MAX_LANE_SPACING_M,
     MAX_SURVEY_SIDE_M,
-    NODE_IDS,
+    MESSAGE_SETS,
     POSITION_M,
+    node_ids,
 )
 from d2caf_sitl.scenario_faults import read_faults
 from d2caf_sitl.scenario_model import (
@@ -76,9 +77,18 @@ _POSITION = _Carried(
 _DEPTH = _Carried(at_least=0.0, at_most=MAX_DEPTH_M, by="what d2caf.Status carries")
 _CAN_DEPTH = _Carried(at_least=0.0, at_most=CAN_MAX_DEPTH_M, by="what a CAN GOTO carries")
 _HEADING = Real(at_least=0.0, below=360.0)
-_NODE_ID = _CarriedInteger(
-    at_least=NODE_IDS[0], at_most=NODE_IDS[1], by="a frame header's source id; 63 is broadcast"
+_ID_BITS = _CarriedInteger(
+    at_least=min(MESSAGE_SETS), at_most=max(MESSAGE_SETS), by="the shipped d2caf message sets"
 )
+
+
+def _node_id(id_bits: int) -> _CarriedInteger:
+    lowest, highest = node_ids(id_bits)
+    wider = max(MESSAGE_SETS)
+    more = f"; id_bits {wider} carries up to {node_ids(wider)[1]}" if id_bits < wider else ""
+    by = f"a frame header's source id at id_bits {id_bits}: {highest + 1} is broadcast{more}"
+    return _CarriedInteger(at_least=lowest, at_most=highest, by=by)
+
 
 _TOP_KEYS = (
     "name",
@@ -95,6 +105,7 @@ _TOP_KEYS = (
     "faults",
     "mission",
     "waterspace",
+    "id_bits",
 )
 _SPEC_KEYS = (
     "max_speed_mps",
@@ -137,7 +148,8 @@ def read_scenario(root: Node) -> Scenario | None:
     name = root["name"].read(Text(), "scenario")
     seed = root["seed"].read(Integer(), 0)
     duration_s = root["duration_s"].read(Duration(), 3600.0)
-    vehicles, nodes, profiles_ok = _vehicles(root["vehicles"])
+    id_bits = root["id_bits"].read(_ID_BITS, min(MESSAGE_SETS))
+    vehicles, nodes, profiles_ok = _vehicles(root["vehicles"], id_bits)
     checked = vehicles if profiles_ok else None
     area = _area(root["area"], checked)
     sonar = _sensor(root["survey_sonar"], SurveySonar)
@@ -168,6 +180,7 @@ def read_scenario(root: Node) -> Scenario | None:
         faults=faults,
         mission=mission,
         waterspace=waterspace,
+        id_bits=id_bits,
     )
 
 
@@ -321,11 +334,12 @@ class _VehicleRead:
     """Its name, node id, role, adapter, mode, gateway and capabilities read right."""
 
 
-def _vehicles(node: Node) -> tuple[list[VehicleConfig], dict[int, str] | None, bool]:
+def _vehicles(node: Node, id_bits: int) -> tuple[list[VehicleConfig], dict[int, str] | None, bool]:
     """Every vehicle; their node ids and names when every vehicle's are right and its own
     (``None``: the channel cannot be checked against them); and whether every vehicle's whole
     profile is right too (the area and the faults are checked against them only then)."""
-    reads = [_vehicle(item) for item in node.elements(min_items=1)]
+    node_id = _node_id(id_bits)
+    reads = [_vehicle(item, node_id) for item in node.elements(min_items=1)]
     configs = [r.config for r in reads]
     if not reads or not all(r.identity_ok for r in reads):
         return configs, None, False
@@ -365,11 +379,11 @@ def _plugin_adapters() -> list[str]:
     return [key for key in registry.keys("sim_vehicles") if key not in ADAPTERS]
 
 
-def _vehicle(item: Node) -> _VehicleRead:
+def _vehicle(item: Node, node_id_kind: _CarriedInteger) -> _VehicleRead:
     before = len(item.problems)
     item.mapping(known=_VEHICLE_KEYS, required=True)
     name = item["name"].read(Text())
-    node_id = item["node_id"].read(_NODE_ID)
+    node_id = item["node_id"].read(node_id_kind)
     identity_ok = _fine(item, before)
     role = cast(Role, item["role"].read(Choice(*ROLES)))
     # the shipped adapters, or an adapter plugin with a simulated vehicle (sim_vehicles)

@@ -34,6 +34,7 @@ from d2caf.adapter import VehicleAdapter
 from d2caf.app import Application
 from d2caf.config import parse_config
 from d2caf.errors import ConfigError
+from d2caf.link.frame_config import ID_BITS
 from d2caf.plans import PerformanceModel, PlanParams
 from d2caf.runtime.sqlite_store import SQLiteStore
 from d2caf.transport import InMemoryTransport, MediumHub, Received, SharedTransport, Transport
@@ -48,6 +49,7 @@ from d2caf_sitl.channel import AcousticChannel
 from d2caf_sitl.kernel import Simulation
 from d2caf_sitl.mavlink_vehicle import MavlinkVehicle
 from d2caf_sitl.scenario import Scenario, VehicleConfig
+from d2caf_sitl.scenario_bounds import MESSAGE_SETS
 from d2caf_sitl.vehicle import Vehicle
 
 __all__ = [
@@ -240,6 +242,7 @@ class SquadBuilder:
             self.options,
             frame_bytes=self.frame_bytes,
             adapter_params=self.plugin_params,
+            id_bits=self.scenario.id_bits,
         )
         if self.scenario.waterspace is not None:
             document["waterspace"] = self.scenario.waterspace.instance_section()
@@ -421,21 +424,27 @@ def instance_document(
     *,
     frame_bytes: int,
     adapter_params: Mapping[str, Mapping[str, Any]] | None = None,
+    id_bits: int = ID_BITS,
 ) -> dict[str, Any]:
     """The instance configuration document of ``config`` (a vehicle with d2caf onboard, or a
     gateway) acting for ``agents``: in-memory store, a ``broker`` acoustic stream whose transport
-    the caller supplies or completes (the simulator's hub, or the channel broker's endpoint)."""
+    the caller supplies or completes (the simulator's hub, or the channel broker's endpoint),
+    its frames and message set of ``id_bits``-bit ids (the scenario's)."""
+    message_set = MESSAGE_SETS[id_bits]
+    frame: dict[str, Any] = {"frame_bytes": frame_bytes}
+    if id_bits != ID_BITS:
+        frame["id_bits"] = id_bits
     document: dict[str, Any] = {
         "instance": {"id": config.node_id, "name": config.name},
-        "message_sets": ["d2caf"],
+        "message_sets": [message_set],
         "task_dictionary": "mcm",
         "world": {"store": "memory"},
         "status_period_s": options.status_period_s,
         "streams": {
             "acoustic": {
                 "transport": {"kind": "broker", "endpoint": "inproc://replaced-by-the-caller"},
-                "message_set": "d2caf",
-                "frame": {"frame_bytes": frame_bytes},
+                "message_set": message_set,
+                "frame": frame,
                 "queues": {
                     "d2caf.Task": {"priority": 4, "ttl_s": 3600, "ack": True},
                     "d2caf.TaskUpdate": {"priority": 3, "ttl_s": 900},

@@ -1,5 +1,5 @@
-"""Large generated squads in the simulator: the largest the message set carries completes a
-short mission; a squad beyond it is refused when it loads, naming the limit."""
+"""Large generated squads in the simulator: the largest that 6-bit ids carry completes a short
+mission; a squad beyond its ids is refused when it loads, naming the limit."""
 
 from __future__ import annotations
 
@@ -7,19 +7,20 @@ import pytest
 
 from d2caf.errors import ConfigError
 from d2caf_sitl.scenario import load_scenario
-from d2caf_sitl.scenario_generated import LARGEST_SQUAD, generated_scenario
+from d2caf_sitl.scenario_generated import LARGEST_NARROW_SQUAD, LARGEST_SQUAD, generated_scenario
 from d2caf_sitl.squad import SquadOptions, SquadSimulation
 
 
-def test_the_largest_generated_squad_runs_a_short_mission_to_completion() -> None:
+def test_the_largest_squad_on_six_bit_ids_runs_a_short_mission_to_completion() -> None:
     # little sea and few mines per vehicle: every vehicle and instance of the squad is there,
     # the mission is short
     document = generated_scenario(
-        LARGEST_SQUAD, area_per_vehicle_m2=1_000.0, mines_per_vehicle=0.02, duration_s=3600.0
+        LARGEST_NARROW_SQUAD, area_per_vehicle_m2=1_000.0, mines_per_vehicle=0.02, duration_s=3600.0
     )
+    assert document["id_bits"] == 6
     # stop a minute after the mission is complete (the default runs on 15 minutes)
     squad = SquadSimulation(load_scenario(document), seed=1, options=SquadOptions(settle_s=60.0))
-    assert len(squad.apps) == LARGEST_SQUAD + 1  # the vehicles and the gateway
+    assert len(squad.apps) == LARGEST_NARROW_SQUAD + 1  # the vehicles and the gateway
     run = squad.run()
     assert run.mission_complete_s is not None, "the mission did not complete"
     types = {record.task_type for record in run.tasks.values()}
@@ -29,6 +30,23 @@ def test_the_largest_generated_squad_runs_a_short_mission_to_completion() -> Non
     )
 
 
-def test_a_squad_of_100_is_refused_at_load_naming_the_node_id_limit() -> None:
-    with pytest.raises(ConfigError, match=r"node_id: expected a whole number in 1\.\.62"):
-        load_scenario(generated_scenario(100))
+def test_a_squad_of_100_on_six_bit_ids_is_refused_at_load_naming_the_node_id_limit() -> None:
+    with pytest.raises(ConfigError) as refused:
+        load_scenario(generated_scenario(100, id_bits=6))
+    assert (
+        "vehicles[62].node_id: expected a whole number in 1..62 (a frame header's source id at "
+        "id_bits 6: 63 is broadcast; id_bits 7 carries up to 126), got 63"
+    ) in str(refused.value)
+
+
+def test_a_squad_beyond_seven_bit_ids_is_refused_at_load_naming_the_limit() -> None:
+    assert LARGEST_SQUAD == 125  # and a gateway: node ids 1..126
+    load_scenario(generated_scenario(LARGEST_SQUAD))
+    with pytest.raises(ConfigError) as refused:
+        load_scenario(generated_scenario(LARGEST_SQUAD + 1))
+    assert (
+        "vehicles[126].node_id: expected a whole number in 1..126 (a frame header's source id "
+        "at id_bits 7: 127 is broadcast), got 127"
+    ) in str(refused.value)
+    with pytest.raises(ConfigError, match=r"id_bits: expected a whole number in 6\.\.7"):
+        load_scenario(generated_scenario(10, id_bits=8))

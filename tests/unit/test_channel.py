@@ -462,7 +462,7 @@ def test_config_from_mapping_names_every_problem_at_once() -> None:
     document = {
         "rate": 9,
         "loss": {"width_m": 0},
-        "tdma": {"slot_s": 0, "order": [1, 70]},
+        "tdma": {"slot_s": 0, "order": [1, 70_000]},
         "blackouts": [{"start_s": 5, "end_s": 1, "nodes": [1, "x"]}],
         "colour": "blue",
     }

@@ -72,7 +72,8 @@ def _broken(path: str, value: Any) -> dict[str, Any]:
 BROKEN: list[tuple[str, Any, str]] = [
     ("instance", ..., "instance: missing"),
     ("instance.id", ..., "instance.id: missing"),
-    ("instance.id", 70, "instance.id: expected a whole number in 0..62, got 70"),
+    ("instance.id", 70, "instance.id: expected an instance id in 0..62, got 70"),
+    ("instance.id", 70_000, "instance.id: expected a whole number in 0..65534, got 70000"),
     ("instance.id", "three", "instance.id: expected a whole number"),
     ("instance.colour", "red", "instance.colour: unknown key"),
     ("message_sets", [], "message_sets: expected a non-empty list"),

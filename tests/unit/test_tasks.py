@@ -103,7 +103,7 @@ def test_task_id_prints_parses_and_hashes() -> None:
 @pytest.mark.parametrize(
     ("make", "text"),
     [
-        (lambda: TaskId(64, 0), "creator 64 is not in 0..63"),
+        (lambda: TaskId(65536, 0), "creator 65536 is not in 0..65535"),
         (lambda: TaskId(0, 1024), "sequence 1024 is not in 0..1023"),
         (lambda: TaskId.parse("3-17"), "'3-17' is not a task id"),
     ],
@@ -407,7 +407,7 @@ def test_malformed_updates_raise_decode_error() -> None:
         ({"state": "lost"}, "state 'lost' is not one of"),
         ({"epoch": 16}, "epoch 16 is not in 0..15"),
         ({"progress_pct": 120.0}, "progress 120.0 % is not in 0..100"),
-        ({"vehicle": 99}, "vehicle 99 is not in 0..63"),
+        ({"vehicle": 70000}, "vehicle 70000 is not in 0..65535"),
         ({"task_id": {"creator": 1}}, "task_id"),
     ]
     for changes, text in cases:
