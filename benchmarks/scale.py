@@ -12,9 +12,10 @@ The peers, measured in the same run: real time (1x) and the figure of a fixed pu
 workload on this machine (:func:`_reference`), to scale the figures to another machine; the
 machine's load average is printed before and after.
 
-A squad the message set cannot carry is shown as refused, with the reason: node ids are 1 to
-62 (a frame header's source id is 6 bits, 63 is broadcast; ``d2caf_sitl.scenario_bounds``), so
-a squad of 100 vehicles and its gateway does not load.
+Squads of more than 61 vehicles and their gateway run on 7-bit ids (the generated scenario
+says ``id_bits: 7``: the ``d2caf-wide`` message set, node ids 1 to 126), and their instances'
+durations are stretched to their TDMA cycle (:mod:`d2caf_sitl.squad_timing`: 404 s for 101
+nodes in 4 s slots). A squad a scenario cannot carry is shown as refused, with the reason.
 """
 
 from __future__ import annotations

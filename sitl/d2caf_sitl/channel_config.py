@@ -228,6 +228,13 @@ class TdmaSchedule:
         """The start of the first slot of ``node`` at or after ``now_s``."""
         return min(s for s in self._starts_near(node, now_s) if s >= now_s)
 
+    def longest_gap_s(self, node: int) -> float:
+        """The longest time between the starts of two slots of ``node`` in a row: at worst,
+        how long its news waits for the channel (the cycle, for a node with one slot)."""
+        slots = self._slots_of(node)
+        later = (*slots[1:], slots[0] + len(self.order))
+        return max(b - a for a, b in zip(slots, later, strict=True)) * self.slot_s
+
 
 @functools.lru_cache(maxsize=4096)
 def _slot_indices(order: tuple[int, ...], node: int) -> tuple[int, ...]:

@@ -53,7 +53,13 @@ from d2caf.geo import local_to_latlon
 from d2caf_sitl.channel import AcousticChannel
 from d2caf_sitl.micromodem_squad import emulator_argv, use_micromodem
 from d2caf_sitl.scenario import Scenario, VehicleConfig
-from d2caf_sitl.squad_build import DATUM, SquadOptions, instance_agents, instance_document
+from d2caf_sitl.squad_build import (
+    DATUM,
+    SquadOptions,
+    instance_agents,
+    instance_document,
+    slot_gap_s,
+)
 from d2caf_sitl.vehicle import VehicleSpec
 
 __all__ = ["MODEMS", "ProcessSpec", "SquadLayout", "plan_squad"]
@@ -243,6 +249,7 @@ class _Planner:
             layout.options,
             frame_bytes=self.frame_bytes,
             id_bits=layout.scenario.id_bits,
+            slot_gap_s=slot_gap_s(layout.scenario, owner.node_id),
         )
         if layout.scenario.waterspace is not None:
             document["waterspace"] = layout.scenario.waterspace.instance_section()

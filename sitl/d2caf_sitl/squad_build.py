@@ -50,6 +50,7 @@ from d2caf_sitl.kernel import Simulation
 from d2caf_sitl.mavlink_vehicle import MavlinkVehicle
 from d2caf_sitl.scenario import Scenario, VehicleConfig
 from d2caf_sitl.scenario_bounds import MESSAGE_SETS
+from d2caf_sitl.squad_timing import scaled_timing
 from d2caf_sitl.vehicle import Vehicle
 
 __all__ = [
@@ -243,6 +244,7 @@ class SquadBuilder:
             frame_bytes=self.frame_bytes,
             adapter_params=self.plugin_params,
             id_bits=self.scenario.id_bits,
+            slot_gap_s=slot_gap_s(self.scenario, config.node_id),
         )
         if self.scenario.waterspace is not None:
             document["waterspace"] = self.scenario.waterspace.instance_section()
@@ -425,11 +427,13 @@ def instance_document(
     frame_bytes: int,
     adapter_params: Mapping[str, Mapping[str, Any]] | None = None,
     id_bits: int = ID_BITS,
+    slot_gap_s: float | None = None,
 ) -> dict[str, Any]:
     """The instance configuration document of ``config`` (a vehicle with d2caf onboard, or a
     gateway) acting for ``agents``: in-memory store, a ``broker`` acoustic stream whose transport
     the caller supplies or completes (the simulator's hub, or the channel broker's endpoint),
-    its frames and message set of ``id_bits``-bit ids (the scenario's)."""
+    its frames and message set of ``id_bits``-bit ids (the scenario's), and its durations
+    stretched to ``slot_gap_s``, the longest wait for its TDMA slot (:mod:`d2caf_sitl.squad_timing`)."""
     message_set = MESSAGE_SETS[id_bits]
     frame: dict[str, Any] = {"frame_bytes": frame_bytes}
     if id_bits != ID_BITS:
@@ -463,7 +467,14 @@ def instance_document(
         ],
         "allocator": {"kind": options.allocator},
     }
+    document.update(scaled_timing(options.status_period_s, slot_gap_s))
     return document
+
+
+def slot_gap_s(scenario: Scenario, node_id: int) -> float | None:
+    """The longest wait of a node for its TDMA slot (None: no schedule, or no slot)."""
+    tdma = scenario.channel.tdma
+    return tdma.longest_gap_s(node_id) if tdma is not None and node_id in tdma.order else None
 
 
 def _supplied_adapter(
