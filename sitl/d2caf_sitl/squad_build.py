@@ -50,7 +50,7 @@ from d2caf_sitl.kernel import Simulation
 from d2caf_sitl.mavlink_vehicle import MavlinkVehicle
 from d2caf_sitl.scenario import Scenario, VehicleConfig
 from d2caf_sitl.scenario_bounds import MESSAGE_SETS
-from d2caf_sitl.squad_timing import scaled_timing
+from d2caf_sitl.squad_timing import scale_of, scaled_queues, scaled_timing
 from d2caf_sitl.vehicle import Vehicle
 
 __all__ = [
@@ -468,6 +468,10 @@ def instance_document(
         "allocator": {"kind": options.allocator},
     }
     document.update(scaled_timing(options.status_period_s, slot_gap_s))
+    scale = scale_of(options.status_period_s, slot_gap_s)
+    if scale != 1.0:
+        stream = document["streams"]["acoustic"]
+        stream["queues"] = scaled_queues(stream["queues"], scale)
     return document
 
 

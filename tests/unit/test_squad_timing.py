@@ -14,7 +14,7 @@ from d2caf_sitl.channel_config import TdmaSchedule
 from d2caf_sitl.scenario import load_default_scenario, load_scenario
 from d2caf_sitl.scenario_generated import generated_scenario
 from d2caf_sitl.squad_build import SquadOptions, instance_agents, instance_document, slot_gap_s
-from d2caf_sitl.squad_timing import SCALE_BEYOND_PERIODS, scaled_timing
+from d2caf_sitl.squad_timing import SCALE_BEYOND_PERIODS, scale_of, scaled_queues, scaled_timing
 
 
 @pytest.mark.parametrize(
@@ -70,6 +70,7 @@ def test_the_default_scenarios_instances_are_as_they_were() -> None:
         assert "collaborators" not in document and "coalition" not in document
         assert document["message_sets"] == ["d2caf"]
         assert document["streams"]["acoustic"]["frame"] == {"frame_bytes": 32}
+        assert document["streams"]["acoustic"]["queues"]["d2caf.Status"]["ttl_s"] == 120
 
 
 def test_a_hundred_vehicles_run_on_seven_bit_ids_and_a_404_s_status_period() -> None:
@@ -94,3 +95,18 @@ def test_a_hundred_vehicles_run_on_seven_bit_ids_and_a_404_s_status_period() -> 
     assert config.streams[0].frame == {"frame_bytes": 64, "id_bits": 7}
     assert config.status_period_s == 404.0
     assert config.coalition.member_timeout_s == pytest.approx(6060.0)
+    # a Status made every 404 s lives long enough to wait for any slot of the cycle
+    queues = config.streams[0].queues
+    assert queues["d2caf.Status"]["ttl_s"] == pytest.approx(120.0 * 404.0 / 60.0)
+    assert queues["d2caf.Status"]["ttl_s"] > 404.0
+    assert queues["d2caf.Sync"]["ttl_s"] == pytest.approx(60.0 * 404.0 / 60.0)
+    assert queues["d2caf.Task"]["ack"] is True
+
+
+def test_queues_are_stretched_only_with_the_rest() -> None:
+    queues = {"d2caf.Task": {"priority": 4, "ttl_s": 3600, "ack": True, "resend_after_s": 120}}
+    assert scaled_queues(queues, 2.0) == {
+        "d2caf.Task": {"priority": 4, "ttl_s": 7200, "ack": True, "resend_after_s": 240}
+    }
+    assert scale_of(60.0, 120.0) == 1.0 and scale_of(60.0, None) == 1.0
+    assert scale_of(60.0, 404.0) == pytest.approx(404.0 / 60.0)
