@@ -56,7 +56,13 @@ from d2caf_sitl.channel import AcousticChannel
 from d2caf_sitl.clearance import squad_workers
 from d2caf_sitl.micromodem_squad import emulator_argv, use_micromodem
 from d2caf_sitl.scenario import Scenario, VehicleConfig
-from d2caf_sitl.squad_build import DATUM, SquadOptions, instance_agents, instance_document
+from d2caf_sitl.squad_build import (
+    DATUM,
+    SquadOptions,
+    instance_agents,
+    instance_document,
+    slot_gap_s,
+)
 from d2caf_sitl.vehicle import VehicleSpec
 
 __all__ = ["MODEMS", "ProcessSpec", "SquadLayout", "plan_squad"]
@@ -205,7 +211,9 @@ class _Planner:
         for name, agents in instance_agents(scenario).items():
             self._agents_instance(name, agents)
         # the topside: no agent, near the first gateway (or the first vehicle)
-        topside = instance_document(anchor, [], layout.options, frame_bytes=self.frame_bytes)
+        topside = instance_document(
+            anchor, [], layout.options, frame_bytes=self.frame_bytes, id_bits=scenario.id_bits
+        )
         topside["instance"] = {"id": self.topside_node, "name": layout.topside}
         topside.pop("allocator", None)
         topside.pop("agents", None)
@@ -238,7 +246,14 @@ class _Planner:
     def _agents_instance(self, name: str, agents: list[VehicleConfig]) -> None:
         layout = self.layout
         owner = layout.scenario.vehicle(name)
-        document = instance_document(owner, agents, layout.options, frame_bytes=self.frame_bytes)
+        document = instance_document(
+            owner,
+            agents,
+            layout.options,
+            frame_bytes=self.frame_bytes,
+            id_bits=layout.scenario.id_bits,
+            slot_gap_s=slot_gap_s(layout.scenario, owner.node_id),
+        )
         if layout.scenario.waterspace is not None:
             document["waterspace"] = layout.scenario.waterspace.instance_section()
         if layout.scenario.parallel:
