@@ -53,8 +53,8 @@ from d2caf_sitl.clearance import squad_workers
 from d2caf_sitl.kernel import Simulation
 from d2caf_sitl.mavlink_vehicle import MavlinkVehicle
 from d2caf_sitl.scenario import Scenario, VehicleConfig
-from d2caf_sitl.sim_can_bus import SimCanChannel
 from d2caf_sitl.scenario_bounds import MESSAGE_SETS
+from d2caf_sitl.sim_can_bus import SimCanChannel
 from d2caf_sitl.squad_timing import scale_of, scaled_queues, scaled_timing
 from d2caf_sitl.vehicle import Vehicle
 
