@@ -216,7 +216,7 @@ def test_an_unknown_task_is_not_found(service: OperatorService, task_id: str) ->
         service.cancel(task_id, now_s=0.0)
 
 
-@pytest.mark.parametrize("task_id", ["", "3", "a/b", "99/1", "1/5000", 17, None])
+@pytest.mark.parametrize("task_id", ["", "3", "a/b", "65536/1", "1/5000", 17, None])
 def test_a_malformed_task_id_is_a_usage_error(service: OperatorService, task_id: Any) -> None:
     with pytest.raises(UsageError, match=r"^task_id: ") as error:
         service.task(task_id)
