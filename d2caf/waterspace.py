@@ -3,14 +3,14 @@ place at the same depth at the same time (the design: ``docs/waterspace.md``).
 
 A vehicle that starts a task *reserves* the waterspace the task needs: the bounding box of the
 task's plan (:func:`d2caf.plans.plan_task`, grown by a margin) times the depth band of its
-waypoints, until the task's expected end. The reservation goes out as a ``d2caf.Reservation``
-(message 8 of ``protocol_specs/d2caf_specs/d2caf.yaml``, 12 bytes), is said again one status
-period after it was made, before its window ends if the task runs on, and at least every
-:attr:`WaterspaceSettings.renew_periods` status periods, and is released when it ends: the
-task's outcome, which the squad hears anyway, releases it everywhere, so a release costs no
-message. A peer keeps what it hears in a :class:`ReservationTable`; a reservation neither
-renewed nor backed by anything heard of its vehicle's instance within its lifetime (the vehicle
-fell silent) expires there.
+waypoints, until the task's expected end. Mostly this costs no byte: a peer derives the
+reservation from the task's claim and definition, which it hears anyway, and the vehicle's band
+(:mod:`d2caf.waterspace_implicit`). Only what cannot be derived goes out, as a
+``d2caf.Reservation`` (message 8 of ``protocol_specs/d2caf_specs/d2caf.yaml``: 7 bytes, 12 with
+a box), said twice (one status period apart) and again to a peer heard after a silence. The
+task's outcome, which the squad hears anyway, releases it everywhere. A peer keeps what it
+hears in a :class:`ReservationTable`; a reservation of a vehicle not heard within its lifetime
+(it fell silent) expires there.
 
 What the squad does with the table:
 
@@ -44,10 +44,29 @@ from typing import Any, Protocol
 from d2caf.adapter import Prediction, TaskProgress, VehicleStatus
 from d2caf.allocation.base import Decision, DecisionKind
 from d2caf.errors import D2cafError, DecodeError, UsageError
-from d2caf.link.queue import QueuePolicy
 from d2caf.plans import PerformanceModel, PlanParams, plan_task, predict_plan
 from d2caf.tasks import Task, TaskId, TaskManager, TaskState
 from d2caf.waterspace_geometry import Box, DepthBand
+from d2caf.waterspace_implicit import (
+    Collaborators,
+    VehicleBands,
+    band_around,
+    held_tasks,
+    implied_box,
+    needs_saying,
+)
+from d2caf.waterspace_model import (
+    RESERVATION_KEY,
+    RESERVATION_QUEUE_POLICY,
+    Footprint,
+    NoGoZone,
+    Reservation,
+    ReservationTable,
+    WaterspaceSettings,
+    footprint_of,
+    reservation_from_message,
+    winner,
+)
 
 __all__ = [
     "RESERVATION_KEY",
@@ -65,222 +84,8 @@ __all__ = [
     "winner",
 ]
 
-RESERVATION_KEY = "d2caf.Reservation"
-RESERVATION_QUEUE_POLICY = QueuePolicy(priority=3.0, ttl_s=300.0, max_queued=4)
-"""Like a task update: a reservation and its release should go out in the next frame."""
-
-_GRID_M = 8.0
-"""The box's resolution in ``d2caf.Reservation``: a box is grown to the grid, never shrunk."""
-_DEPTH_GRID_M = 2.0
-_MAX_HALF_M = 2040.0
-_MAX_ENDS_IN_S = 15300.0
 _HELD = frozenset({TaskState.CLAIMED, TaskState.ACTIVE})
 _ENDED = frozenset({TaskState.DONE, TaskState.FAILED, TaskState.ABANDONED, TaskState.CANCELLED})
-
-
-@dataclass(frozen=True)
-class NoGoZone:
-    """An operator's no-go zone: no plan goes into ``box`` within ``band``."""
-
-    name: str
-    box: Box
-    band: DepthBand = field(default_factory=lambda: DepthBand(0.0, 11000.0))
-
-
-@dataclass(frozen=True)
-class WaterspaceSettings:
-    """How an instance manages waterspace (the ``waterspace`` section of its configuration)."""
-
-    enabled: bool = True
-    """Off: nothing is reserved, screened or routed (no-go zones and depth limits still apply
-    to plans when given)."""
-    margin_m: float = 15.0
-    """Added around a plan's bounding box: the water a vehicle needs beside its track."""
-    band_half_m: float = 3.0
-    """Added above and below the plan's depths."""
-    renew_periods: float = 30.0
-    """A held reservation is said again every this many status periods at most (it is also said
-    one period after it is made, and again before its window ends if the task runs on)."""
-    lifetime_periods: float = 12.0
-    """A reservation whose vehicle's instance has not been heard (any message) for this many
-    status periods, and that was not renewed meanwhile, has expired; so has one that many
-    periods past its window's end."""
-    window_guard_s: float = 300.0
-    """A later window resolves a conflict only if it starts this long after the other ends."""
-    no_go: tuple[NoGoZone, ...] = ()
-    min_depth_m: float = 0.0
-    max_depth_m: float = 11000.0
-
-
-@dataclass(frozen=True)
-class Footprint:
-    """The waterspace a task needs: a box times a depth band."""
-
-    box: Box
-    band: DepthBand
-
-
-@dataclass(frozen=True, order=True)
-class Reservation:
-    """One vehicle's hold on a footprint for one task, as a table keeps it (absolute times on
-    the keeper's clock)."""
-
-    vehicle: int
-    task_id: TaskId
-    box: Box
-    band: DepthBand
-    priority: int
-    ends_s: float
-    """The expected end of the window."""
-    expires_s: float
-    """Last renewal heard plus the lifetime: past it, the reservation is dead."""
-    released: bool = False
-
-    @property
-    def key(self) -> tuple[int, TaskId]:
-        return (self.vehicle, self.task_id)
-
-    def live(self, now_s: float) -> bool:
-        return not self.released and now_s < self.expires_s
-
-    def join(self, other: Reservation) -> Reservation:
-        """The merge of two states of one reservation: commutative, associative, idempotent
-        (released wins, the latest expiry and end win; box, band and priority, which one
-        vehicle's task does not change, from the greater state by one total order)."""
-        if other.key != self.key:
-            raise UsageError(f"cannot join reservations {self.key} and {other.key}")
-        greater = max(self, other, key=_order)
-        return replace(
-            greater,
-            released=self.released or other.released,
-            expires_s=max(self.expires_s, other.expires_s),
-            ends_s=max(self.ends_s, other.ends_s),
-        )
-
-    def conflicts(
-        self, box: Box, band: DepthBand, *, start_s: float, now_s: float, guard_s: float
-    ) -> bool:
-        """A footprint needed from ``start_s`` meets this reservation: the boxes and the bands
-        overlap, and the window starts before this one ends (an overrunning window ends no
-        sooner than now), with ``guard_s`` to spare."""
-        if not (self.box.overlaps(box) and self.band.overlaps(band)):
-            return False
-        return start_s < max(self.ends_s, now_s) + guard_s
-
-    def message(self, now_s: float) -> dict[str, Any]:
-        """The ``d2caf.Reservation`` of this state."""
-        east = (self.box.east_min_m + self.box.east_max_m) / 2.0
-        north = (self.box.north_min_m + self.box.north_max_m) / 2.0
-        return {
-            "vehicle": self.vehicle,
-            "task_id": self.task_id.to_message(),
-            "east_m": east,
-            "north_m": north,
-            "half_east_m": min((self.box.east_max_m - self.box.east_min_m) / 2.0, _MAX_HALF_M),
-            "half_north_m": min((self.box.north_max_m - self.box.north_min_m) / 2.0, _MAX_HALF_M),
-            "top_m": self.band.top_m,
-            "thickness_m": self.band.bottom_m - self.band.top_m,
-            "ends_in_s": min(max(self.ends_s - now_s, 0.0), _MAX_ENDS_IN_S),
-            "priority": self.priority,
-            "released": self.released,
-        }
-
-
-def _order(r: Reservation) -> tuple[Any, ...]:
-    # the fields not joined one by one, under one total order: a join of its own
-    return (r.box, r.band, r.priority)
-
-
-def winner(a: Reservation, b: Reservation) -> Reservation:
-    """The yield rule, the same on every instance: the higher task priority keeps the water,
-    then the lower vehicle id."""
-    return min(a, b, key=lambda r: (-r.priority, r.vehicle))
-
-
-def _on_grid(box: Box, band: DepthBand) -> tuple[Box, DepthBand]:
-    """The box and band as the message carries them, grown (never shrunk) to its grid."""
-
-    def axis(low: float, high: float) -> tuple[float, float]:
-        centre = round((low + high) / 2.0 / _GRID_M) * _GRID_M
-        half = math.ceil(max(centre - low, high - centre) / _GRID_M - 1e-9) * _GRID_M
-        half = min(half, _MAX_HALF_M)
-        return centre - half, centre + half
-
-    east = axis(box.east_min_m, box.east_max_m)
-    north = axis(box.north_min_m, box.north_max_m)
-    top = max(0.0, math.floor(band.top_m / _DEPTH_GRID_M) * _DEPTH_GRID_M)
-    thickness = min(math.ceil((band.bottom_m - top) / _DEPTH_GRID_M - 1e-9) * _DEPTH_GRID_M, 62.0)
-    return Box(east[0], north[0], east[1], north[1]), DepthBand(top, top + thickness)
-
-
-def footprint_of(task: Task, params: PlanParams, settings: WaterspaceSettings) -> Footprint:
-    """The waterspace ``task`` needs when flown with ``params``: its plan's bounding box grown
-    by the margin, its waypoints' depths widened by the band; on the message's grid.
-    ``UsageError`` when the task has no plan."""
-    plan = plan_task(task, replace(params, avoid=None))
-    if not plan:
-        raise UsageError(f"task {task.id} has no waypoint: no footprint")
-    box = Box.around(((p.east_m, p.north_m) for p in plan), settings.margin_m)
-    depths = [p.depth_m for p in plan]
-    band = DepthBand(
-        max(0.0, min(depths) - settings.band_half_m), max(depths) + settings.band_half_m
-    )
-    grid_box, grid_band = _on_grid(box, band)
-    return Footprint(grid_box, grid_band)
-
-
-def reservation_from_message(
-    message: Mapping[str, Any], *, now_s: float, lifetime_s: float
-) -> Reservation:
-    """A decoded ``d2caf.Reservation`` heard at ``now_s``; ``DecodeError`` naming what is wrong."""
-    try:
-        east, north = float(message["east_m"]), float(message["north_m"])
-        half_e, half_n = float(message["half_east_m"]), float(message["half_north_m"])
-        top = float(message["top_m"])
-        return Reservation(
-            vehicle=int(message["vehicle"]),
-            task_id=TaskId.from_message(message["task_id"]),
-            box=Box(east - half_e, north - half_n, east + half_e, north + half_n),
-            band=DepthBand(top, top + float(message["thickness_m"])),
-            priority=int(message["priority"]),
-            ends_s=now_s + float(message["ends_in_s"]),
-            expires_s=now_s + lifetime_s,
-            released=bool(message["released"]),
-        )
-    except (KeyError, TypeError, ValueError, D2cafError) as exc:
-        raise DecodeError(f"d2caf.Reservation: {exc}") from exc
-
-
-class ReservationTable:
-    """The reservations an instance knows, its own and those heard, merged by join."""
-
-    def __init__(self, *, forget_after_s: float = 7200.0) -> None:
-        self._entries: dict[tuple[int, TaskId], Reservation] = {}
-        self.forget_after_s = forget_after_s
-        """A dead reservation is forgotten this long after it expired."""
-
-    def merge(self, reservation: Reservation) -> Reservation:
-        """Join a state in; gives the merged state."""
-        held = self._entries.get(reservation.key)
-        merged = reservation if held is None else held.join(reservation)
-        self._entries[reservation.key] = merged
-        return merged
-
-    def get(self, vehicle: int, task_id: TaskId) -> Reservation | None:
-        return self._entries.get((vehicle, task_id))
-
-    def entries(self) -> list[Reservation]:
-        return sorted(self._entries.values())
-
-    def live(self, now_s: float, *, exclude: Iterable[int] = ()) -> list[Reservation]:
-        """The live reservations of vehicles not in ``exclude``."""
-        skip = set(exclude)
-        return [r for r in self.entries() if r.vehicle not in skip and r.live(now_s)]
-
-    def forget(self, now_s: float) -> None:
-        for key, entry in list(self._entries.items()):
-            if now_s - entry.expires_s > self.forget_after_s:
-                del self._entries[key]
 
 
 class _AgentLike(Protocol):
@@ -297,7 +102,12 @@ class WaterspaceCounts:
     """What an instance did and saw (the simulator's report sums them)."""
 
     made: int = 0
+    implicit: int = 0
+    """Reservations made that needed no message (the peers derive them)."""
+    sent: int = 0
+    """``d2caf.Reservation`` messages sent."""
     renewed: int = 0
+    """Messages that said a held reservation again (its repeat, a catch-up)."""
     released: int = 0
     expired: int = 0
     """Reservations of others that died unrenewed and unreleased."""
@@ -310,7 +120,9 @@ class WaterspaceCounts:
 @dataclass
 class _Held:
     reservation: Reservation
-    renew_s: float
+    say_s: float
+    """When it is said (again): infinity when the peers derive it."""
+    with_box: bool = False
 
 
 @dataclass
@@ -328,6 +140,14 @@ class Waterspace:
     _source: dict[tuple[int, TaskId], int] = field(default_factory=dict)
     _expired: set[tuple[int, TaskId]] = field(default_factory=set)
     _ended: set[TaskId] = field(default_factory=set)
+    tasks: TaskManager | None = None
+    """The instance's tasks (the implicit reservations follow from the held ones)."""
+    collaborators: Collaborators | None = None
+    """When each other vehicle was last heard, and its depth."""
+    _own: set[int] = field(default_factory=set)
+    _bands: VehicleBands = field(default_factory=VehicleBands)
+    _said: VehicleBands = field(default_factory=VehicleBands)
+    _unplaced: dict[tuple[int, TaskId], tuple[dict[str, Any], float]] = field(default_factory=dict)
 
     @property
     def lifetime_s(self) -> float:
@@ -348,13 +168,49 @@ class Waterspace:
         """A ``d2caf.Reservation`` heard from instance ``source``; our own vehicles' come back
         from relays and are left alone (this instance knows them best)."""
         self.now_s = max(self.now_s, now_s)
-        reservation = reservation_from_message(message, now_s=now_s, lifetime_s=self.lifetime_s)
-        if reservation.vehicle in self._held:
+        box = None
+        if message.get("box") is None:
+            box = self._derived_box(message)
+            if box is None:  # its task is not known here yet: placed once it is
+                key = (int(message.get("vehicle", -1)), TaskId.from_message(message["task_id"]))
+                self._unplaced[key] = (dict(message), now_s)
+                if source is not None:
+                    self._source[key] = source
+                return None
+        reservation = reservation_from_message(
+            message, now_s=now_s, lifetime_s=self.lifetime_s, box=box
+        )
+        if reservation.vehicle in self._held or reservation.vehicle in self._own:
             return None
         if source is not None:
             self._source[reservation.key] = source
             self.heard_from(source, now_s)
+        self._bands.merge(reservation.vehicle, reservation.task_id, reservation.band)
         return self.table.merge(reservation)
+
+    def _derived_box(self, message: Mapping[str, Any]) -> Box | None:
+        """The box of a message that carries none: its task's implied box (None: unknown)."""
+        try:
+            task_id = TaskId.from_message(message["task_id"])
+            top = float(message["top_m"])
+            band = DepthBand(top, top + float(message["thickness_m"]))
+        except (KeyError, TypeError, ValueError, D2cafError) as exc:
+            raise DecodeError(f"d2caf.Reservation: {exc}") from exc
+        task = None if self.tasks is None else self.tasks.get(task_id)
+        return None if task is None else implied_box(task, band, self.settings)
+
+    def _place_unplaced(self, now_s: float) -> None:
+        for key, (message, heard_s) in list(self._unplaced.items()):
+            if now_s - heard_s > self.lifetime_s:
+                del self._unplaced[key]
+            elif (box := self._derived_box(message)) is not None:
+                del self._unplaced[key]
+                reservation = reservation_from_message(
+                    message, now_s=heard_s, lifetime_s=self.lifetime_s, box=box
+                )
+                if reservation.vehicle not in self._own:
+                    self._bands.merge(reservation.vehicle, reservation.task_id, reservation.band)
+                    self.table.merge(reservation)
 
     def heard_from(self, source: int, now_s: float) -> None:
         """Any message of instance ``source``: its reservations live on while it talks."""
@@ -374,7 +230,7 @@ class Waterspace:
         """A peer heard again after a silence: say what we hold at once, so that a double
         reservation made meanwhile is settled now, not at the next renewal."""
         for held in self._held.values():
-            held.renew_s = min(held.renew_s, now_s)
+            held.say_s = min(held.say_s, now_s)
 
     # -- the step --------------------------------------------------------------------------------
     def step(
@@ -385,6 +241,9 @@ class Waterspace:
         out: list[tuple[str, dict[str, Any]]] = []
         if not self.settings.enabled or tasks is None:
             return out
+        self.tasks = tasks
+        self._own.update(agent.vehicle_id for agent in agents)
+        self._place_unplaced(now_s)
         for agent in agents:
             task = _current_task(agent, tasks)
             held = self._held.get(agent.vehicle_id)
@@ -394,34 +253,39 @@ class Waterspace:
             if task is None:
                 continue
             if held is None:
-                reservation = self._reserve(agent, task, now_s)
-                if reservation is None:
+                held = self._reserve(agent, task, now_s)
+                if held is None:
                     continue
+                self._held[agent.vehicle_id] = held
                 self.counts.made += 1
+                if held.say_s == math.inf:
+                    self.counts.implicit += 1
+                    continue
                 # said again one status period later: one lost frame must not leave the squad
-                # blind to it until the first renewal
-                first_renewal_s = now_s + self.status_period_s
-                self._held[agent.vehicle_id] = _Held(reservation, first_renewal_s)
-                out.append((RESERVATION_KEY, reservation.message(now_s)))
-            elif now_s >= held.renew_s:
-                renewed = replace(
-                    held.reservation,
-                    ends_s=now_s + _remaining_s(agent, task, now_s),
-                    expires_s=now_s + self.lifetime_s,
-                )
-                held.reservation = self.table.merge(renewed)
-                # again before peers would give it up, a lifetime past the window's end (the
-                # task overran its estimate), and at the latest renew_s on
-                before_end_s = renewed.ends_s + self.lifetime_s - 2 * self.status_period_s
-                held.renew_s = max(
-                    now_s + self.status_period_s, min(now_s + self.renew_s, before_end_s)
+                # to guess its band
+                out.append(self._say(held, now_s))
+                held.say_s = now_s + self.status_period_s
+            elif now_s >= held.say_s:
+                held.reservation = self.table.merge(
+                    replace(
+                        held.reservation,
+                        ends_s=now_s + _remaining_s(agent, task, now_s),
+                        expires_s=now_s + self.lifetime_s,
+                    )
                 )
                 self.counts.renewed += 1
-                out.append((RESERVATION_KEY, held.reservation.message(now_s)))
+                out.append(self._say(held, now_s))
+                held.say_s = math.inf
         self._count_expired(now_s, tasks)
         return out
 
-    def _reserve(self, agent: _AgentLike, task: Task, now_s: float) -> Reservation | None:
+    def _say(self, held: _Held, now_s: float) -> tuple[str, dict[str, Any]]:
+        reservation = held.reservation
+        self._said.merge(reservation.vehicle, reservation.task_id, reservation.band)
+        self.counts.sent += 1
+        return (RESERVATION_KEY, reservation.message(now_s, with_box=held.with_box))
+
+    def _reserve(self, agent: _AgentLike, task: Task, now_s: float) -> _Held | None:
         try:
             footprint = footprint_of(task, plan_params_of(agent.adapter), self.settings)
         except UsageError:
@@ -435,7 +299,11 @@ class Waterspace:
             ends_s=now_s + _remaining_s(agent, task, now_s),
             expires_s=now_s + self.lifetime_s,
         )
-        return self.table.merge(reservation)
+        said_band = self._said.band(agent.vehicle_id)
+        needed, with_box = needs_saying(
+            footprint.box, footprint.band, task, said_band, self.settings
+        )
+        return _Held(self.table.merge(reservation), now_s if needed else math.inf, with_box)
 
     def _release(self, vehicle_id: int) -> None:
         """The task ended: the squad hears it from the task's outcome (every end of a task is
@@ -458,7 +326,57 @@ class Waterspace:
             if not self._alive(entry, now_s) and entry.key not in self._expired:
                 self._expired.add(entry.key)
                 self.counts.expired += 1
+        for task in held_tasks(tasks.tasks, self._own):  # implicit ones of silent vehicles
+            key = (task.vehicle or 0, task.id)
+            heard_s = self._vehicle_heard_s(key[0])
+            said = self.table.get(*key)
+            silent = math.isfinite(heard_s) and now_s >= heard_s + self.lifetime_s
+            if (
+                silent
+                and key not in self._expired
+                and (said is None or not self._alive(said, now_s))
+            ):
+                self._expired.add(key)
+                self.counts.expired += 1
         self.table.forget(now_s)
+
+    def _vehicle_heard_s(self, vehicle: int) -> float:
+        """When this instance last heard anything of ``vehicle`` (its instance, or its Status
+        relayed)."""
+        heard_s = self._heard_s.get(vehicle, -math.inf)
+        known = None if self.collaborators is None else self.collaborators.get(vehicle)
+        return heard_s if known is None else max(heard_s, known.last_heard_s)
+
+    def _band_of(self, vehicle: int) -> DepthBand:
+        said = self._bands.band(vehicle)
+        if said is not None:
+            return said
+        known = None if self.collaborators is None else self.collaborators.get(vehicle)
+        return band_around(None if known is None else known.depth_m, self.settings)
+
+    def _implicit(self, now_s: float) -> list[Reservation]:
+        """The reservations that follow from the tasks held by other instances' vehicles heard
+        within the lifetime (see :mod:`d2caf.waterspace_implicit`)."""
+        if self.tasks is None:
+            return []
+        out = []
+        for task in held_tasks(self.tasks.tasks, self._own):
+            vehicle = task.vehicle or 0
+            heard_s = self._vehicle_heard_s(vehicle)
+            if not now_s < heard_s + self.lifetime_s:
+                continue
+            said = self.table.get(vehicle, task.id)
+            if said is not None:
+                box, band = said.box, said.band
+            else:
+                band = self._band_of(vehicle)
+                implied = implied_box(task, band, self.settings)
+                if implied is None:
+                    continue
+                box = implied
+            expires_s = heard_s + self.lifetime_s
+            out.append(Reservation(vehicle, task.id, box, band, task.priority, now_s, expires_s))
+        return out
 
     # -- what allocators and plans see ------------------------------------------------------------
     def live(self, now_s: float, *, exclude: Iterable[int] = ()) -> list[Reservation]:
@@ -466,7 +384,10 @@ class Waterspace:
         outcome this instance has not heard, and renewed within the lifetime or of an instance
         heard within it (and not a lifetime past the window's end)."""
         skip = set(exclude)
-        return [r for r in self.table.entries() if r.vehicle not in skip and self._alive(r, now_s)]
+        said = [r for r in self.table.entries() if r.vehicle not in skip and self._alive(r, now_s)]
+        keys = {r.key for r in said}
+        implicit = [r for r in self._implicit(now_s) if r.vehicle not in skip and r.key not in keys]
+        return sorted(said + implicit)
 
     def screen(
         self,

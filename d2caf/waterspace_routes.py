@@ -87,6 +87,9 @@ def attach(
     if settings is None:
         return None
     waterspace = Waterspace(settings, status_period_s)
+    # the implicit reservations follow from the held tasks and when their vehicles were heard
+    waterspace.tasks = getattr(app, "tasks", None)
+    waterspace.collaborators = getattr(app, "collaborators", None)
     for agent in app.agents:
         router = WaterspaceRouter(waterspace, agent.vehicle_id, agent.adapter, waterspace)
         use_avoidance(agent.adapter, router)

@@ -133,16 +133,23 @@ messages:
   - name: Reservation
     id: 8
     max_bytes: 12
-    description: "Waterspace management - the waterspace a vehicle holds for its task: a box x a depth band until an expected end, renewed while held (d2caf.waterspace)."
+    description: "Waterspace management - what cannot be derived of the waterspace a vehicle holds for its task: its depth band, and its box when the task's plan does not give it (d2caf.waterspace, d2caf.waterspace_implicit)."
+    # 7 bytes without the box (51 bits with the header), 12 with it (93 bits). Most reservations
+    # send nothing: a peer derives them from the task's claim and definition and the vehicle's
+    # band said before (docs/waterspace.md, "Implicit reservations").
     fields:
       - {name: vehicle, kind: uint, max: 63, description: the vehicle that holds the waterspace}
       - {name: task_id, kind: message, message: TaskId}
-      - {name: east_m, kind: real, min: -32768, max: 32760, resolution: 8, description: centre of the box}
-      - {name: north_m, kind: real, min: -32768, max: 32760, resolution: 8}
-      - {name: half_east_m, kind: real, min: 0, max: 2040, resolution: 8, clamp: true, description: half the box's east-west side}
-      - {name: half_north_m, kind: real, min: 0, max: 2040, resolution: 8, clamp: true, description: half the box's north-south side}
+      - name: box
+        kind: message
+        optional: true
+        description: "the box, when it is not the one its task's plan implies"
+        fields:
+          - {name: east_m, kind: real, min: -32768, max: 32760, resolution: 8, description: centre of the box}
+          - {name: north_m, kind: real, min: -32768, max: 32760, resolution: 8}
+          - {name: half_east_m, kind: real, min: 0, max: 2040, resolution: 8, clamp: true, description: half the box's east-west side}
+          - {name: half_north_m, kind: real, min: 0, max: 2040, resolution: 8, clamp: true, description: half the box's north-south side}
       - {name: top_m, kind: real, min: 0, max: 254, resolution: 2, clamp: true, description: top of the depth band}
       - {name: thickness_m, kind: real, min: 0, max: 62, resolution: 2, clamp: true, description: the depth band's thickness}
       - {name: ends_in_s, kind: real, min: 0, max: 15300, resolution: 60, clamp: true, description: "expected end of the window, from the time it is heard"}
       - {name: priority, kind: uint, max: 7, description: the task's priority (the yield rule's first key)}
-      - {name: released, kind: bool, description: the vehicle gives the waterspace back}

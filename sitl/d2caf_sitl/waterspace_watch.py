@@ -11,9 +11,11 @@
   the reservation was made is counted apart (``present_at_reservation``): it did not go in;
 - no-go violations: entries into an operator's no-go zone, and seconds inside;
 - the episodes in which two vehicles held overlapping reservations (after a partition heals,
-  the yield rule ends them);
-- the instances' reservation counts: made, renewed, released, expired, conflicts resolved,
-  starts refused by the screen (a task counted at each decision it was refused at).
+  the yield rule ends them), and the longest time any of them lasted past a partition's heal
+  (``overlap_after_heal_s``; an overlap that began later counts from its start);
+- the instances' reservation counts: made (and of them implicit: derived by the peers, no
+  message), messages sent, said again, released, expired, conflicts resolved, starts refused by
+  the screen (a task counted at each decision it was refused at).
 """
 
 from __future__ import annotations
@@ -65,6 +67,8 @@ class WaterspaceWatch:
 
     settings: WaterspaceSettings
     enabled: bool
+    heals_s: tuple[float, ...] = ()
+    """When the scenario's partitions heal."""
     pairs: dict[tuple[str, str], _Pair] = field(default_factory=dict)
     intrusions: _Inside = field(default_factory=_Inside)
     present_at_reservation: int = 0
@@ -160,6 +164,8 @@ class WaterspaceWatch:
             "enabled": self.enabled,
             "reservations": {
                 "made": totals.get("made", 0),
+                "implicit": totals.get("implicit", 0),
+                "messages_sent": totals.get("sent", 0),
                 "renewed": totals.get("renewed", 0),
                 "released": totals.get("released", 0),
                 "expired": totals.get("expired", 0),
@@ -176,6 +182,7 @@ class WaterspaceWatch:
                 "seconds": round(self.no_go.seconds, 1),
             },
             "overlapping_reservations": [dict(e) for e in self.overlaps],
+            "overlap_after_heal_s": self.overlap_after_heal_s(),
             "separation": [
                 {
                     "pair": f"{a}/{b}",
@@ -186,6 +193,20 @@ class WaterspaceWatch:
                 for (a, b), pair in sorted(self.pairs.items())
             ],
         }
+
+    def overlap_after_heal_s(self, end_s: float | None = None) -> float | None:
+        """The longest an overlap lasted past the heal of a partition before it (None: no
+        partition); one still open counts to ``end_s`` (default: the last sample)."""
+        if not self.heals_s:
+            return None
+        last_s = self._last_s if end_s is None else end_s
+        longest = 0.0
+        for episode in self.overlaps:
+            until_s = episode["to_s"] if episode["to_s"] is not None else last_s
+            heals = [h for h in self.heals_s if h <= (until_s if until_s is not None else h)]
+            if heals and until_s is not None:
+                longest = max(longest, until_s - max(episode["from_s"], max(heals)))
+        return round(longest, 1)
 
 
 def _within(body: Body, box: Box, band: DepthBand) -> bool:
@@ -201,7 +222,10 @@ def watch_for(scenario: Scenario) -> WaterspaceWatch | None:
     if scenario.waterspace is None:
         return None
     settings = scenario.waterspace.settings
-    return WaterspaceWatch(settings, enabled=settings.enabled)
+    heals = tuple(
+        sorted(f.end_s for f in scenario.faults if f.kind == "partition" and f.end_s is not None)
+    )
+    return WaterspaceWatch(settings, enabled=settings.enabled, heals_s=heals)
 
 
 def bodies(nodes: Iterable[SimNode]) -> list[Body]:

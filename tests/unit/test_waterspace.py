@@ -313,25 +313,23 @@ def test_another_depth_band_resolves_a_conflict() -> None:
     assert squad.spaces[3].screen(3, prediction, squad.tasks.tasks, deep, 5.0)[near.id].feasible
 
 
-def test_a_silent_vehicles_reservation_expires_and_a_renewed_one_does_not() -> None:
+def test_a_silent_vehicles_reservation_expires_and_a_heard_one_does_not() -> None:
     squad = Squad(2, 3)
     first, near = squad.create(500, 500), squad.create(530, 500)
     squad.run(2, first, 0.0)
     squad.step(0.0)
     lifetime_s = SETTINGS.lifetime_periods * PERIOD_S
-    renew_s = SETTINGS.renew_periods * PERIOD_S
     now = 0.0
-    while now < 2 * lifetime_s:  # renewed while held: never expires
+    while now < 3 * lifetime_s:  # held and its vehicle heard: never expires, no renewal sent
         now += PERIOD_S
         squad.step(now)
         assert not screened(squad, 3, near, now).feasible
-    # said again one period after it was made, then before peers would give it up, a
-    # lifetime past the window's end (the task says 600 s remain, every time)
-    between_s = 600.0 + lifetime_s - 2 * PERIOD_S
-    assert squad.spaces[2].counts.renewed == 1 + int((now - PERIOD_S) // between_s)
+    # said at the start (its band was never said) and once more a period later, then nothing:
+    # past the said window's end the held task keeps it
+    assert (squad.spaces[2].counts.sent, squad.spaces[2].counts.renewed) == (2, 1)
     squad.cut = {2}  # vehicle 2 falls silent
     silent_from = now
-    while now < silent_from + lifetime_s + 2 * renew_s:
+    while now < silent_from + lifetime_s + 2 * PERIOD_S:
         now += PERIOD_S
         squad.step(now)
     assert screened(squad, 3, near, now).feasible

@@ -5,13 +5,11 @@
 # join the clearance as its children (d2caf_sitl.clearance, docs/decomposition-and-waterspace.md).
 # The vehicles are the default scenario's, with a second survey vehicle, and the MAVLink and CAN
 # reacquisition vehicles can neutralize (a neutralized mine leaves the world).
-# Waterspace management is off here: with it on (the section below, docs/waterspace.md) every
-# seed of 1..10 completes with no intrusion and no no-go violation, but the reservations put 8 of
-# the 10 over the link's 30 bytes per instance per minute (29.4 to 31.2). To try it:
-#   waterspace:
-#     enabled: true
-#     depth_by_role: {survey: 20, reacquire: 10}
-#     no_go: [{name: cable, east_min_m: -20, north_min_m: -100, east_max_m: 20, north_max_m: -15}]
+# Waterspace management is on (docs/waterspace.md): the survey vehicles work at 20 m, the
+# reacquisition vehicles at 10 m (so that they may work over a box while it is swept), every
+# vehicle reserves its task's water (mostly at no byte: the squad derives it from the task's claim),
+# and two no-go zones lie across the survey vehicles' transits (a cable at any depth, a wreck from
+# 15 to 40 m, which the reacquisition vehicles pass over).
 name: clearance
 seed: 1
 duration_s: 28800          # 8 h
@@ -31,6 +29,13 @@ survey_sonar:
   false_alarm_per_km2: 0.5
 
 reacquisition_sensor: {range_m: 10, dwell_s: 120, p_correct_class: 0.9}
+
+waterspace:
+  enabled: true
+  depth_by_role: {survey: 20, reacquire: 10}
+  no_go:
+    - {name: cable, east_min_m: -20, north_min_m: -100, east_max_m: 20, north_max_m: -15}
+    - {name: wreck, east_min_m: 2030, north_min_m: -40, east_max_m: 2070, north_max_m: -10, top_m: 15, bottom_m: 40}
 
 channel:
   rate: 1
