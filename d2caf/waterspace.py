@@ -326,8 +326,8 @@ class Waterspace:
             if not self._alive(entry, now_s) and entry.key not in self._expired:
                 self._expired.add(entry.key)
                 self.counts.expired += 1
-        for task in held_tasks(tasks.tasks, self._own):  # implicit ones of silent vehicles
-            key = (task.vehicle or 0, task.id)
+        for vehicle, task in held_tasks(tasks.tasks, self._own, self.collaborators):
+            key = (vehicle, task.id)  # an implicit one of a silent vehicle
             heard_s = self._vehicle_heard_s(key[0])
             said = self.table.get(*key)
             silent = math.isfinite(heard_s) and now_s >= heard_s + self.lifetime_s
@@ -360,8 +360,7 @@ class Waterspace:
         if self.tasks is None:
             return []
         out = []
-        for task in held_tasks(self.tasks.tasks, self._own):
-            vehicle = task.vehicle or 0
+        for vehicle, task in held_tasks(self.tasks.tasks, self._own, self.collaborators):
             heard_s = self._vehicle_heard_s(vehicle)
             if not now_s < heard_s + self.lifetime_s:
                 continue

@@ -21,13 +21,14 @@ message carries the box only when the box cannot be derived. Sans-I/O, determini
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
-from d2caf.errors import UsageError
+from d2caf.errors import D2cafError, UsageError
 from d2caf.plans import PlanParams
 from d2caf.tasks import Task, TaskId, TaskState
+from d2caf.tasks.task_list import TaskList
 from d2caf.waterspace_geometry import Box, DepthBand
 
 if TYPE_CHECKING:
@@ -49,19 +50,26 @@ _DEPTH_GRID_M = 2.0
 _AT_DEPTH_M = 1.0
 """A Status depth below this is a vehicle at the surface, not at its working depth."""
 _HELD = (TaskState.CLAIMED, TaskState.ACTIVE)
+_ENDED = (TaskState.DONE, TaskState.FAILED, TaskState.ABANDONED, TaskState.CANCELLED)
 
 
 class _Collaborator(Protocol):
     @property
+    def id(self) -> int: ...
+    @property
     def last_heard_s(self) -> float: ...
     @property
     def depth_m(self) -> float | None: ...
+    @property
+    def current_task(self) -> Mapping[str, Any] | None: ...
 
 
 class Collaborators(Protocol):
     """What the implicit reservations read of the instance's collaborators."""
 
     def get(self, collaborator_id: int) -> _Collaborator | None: ...
+
+    # and optionally ``collaborators()``: every one heard (their Status's current task)
 
 
 @dataclass
@@ -139,7 +147,26 @@ def needs_saying(
     return (with_box or said_band != band, with_box)
 
 
-def held_tasks(tasks: Iterable[Task], own: set[int]) -> list[Task]:
-    """The tasks claimed or worked on by a vehicle of another instance, in id order."""
-    out = [t for t in tasks if t.state in _HELD and t.vehicle is not None and t.vehicle not in own]
-    return sorted(out, key=lambda t: t.id)
+def held_tasks(
+    tasks: TaskList, own: set[int], collaborators: Collaborators | None = None
+) -> list[tuple[int, Task]]:
+    """(vehicle, task) for every task held by a vehicle of another instance: claimed or worked
+    on by it as the merged task states say, or named as its current task by its last Status (a
+    lost claim is told again every status period), in order."""
+    out = {
+        (t.vehicle, t.id): (t.vehicle, t)
+        for t in tasks
+        if t.state in _HELD and t.vehicle is not None and t.vehicle not in own
+    }
+    listed = getattr(collaborators, "collaborators", None)
+    for mate in listed() if callable(listed) else ():
+        current = mate.current_task
+        if mate.id in own or not isinstance(current, Mapping):
+            continue
+        try:
+            task = tasks.get(TaskId.from_message(current["task_id"]))
+        except (KeyError, TypeError, ValueError, D2cafError):
+            continue  # a Status that names no task id: nothing to derive
+        if task is not None and task.state not in _ENDED and not task.composite:
+            out.setdefault((mate.id, task.id), (mate.id, task))
+    return [out[key] for key in sorted(out)]

@@ -12,7 +12,9 @@
 - no-go violations: entries into an operator's no-go zone, and seconds inside;
 - the episodes in which two vehicles held overlapping reservations (after a partition heals,
   the yield rule ends them), and the longest time any of them lasted past a partition's heal
-  (``overlap_after_heal_s``; an overlap that began later counts from its start);
+  (``overlap_after_heal_s``; an overlap that began later counts from its start). Two vehicles
+  that both claimed one task (a race of their allocators, which the task merge ends: the
+  yield rule is not for it) are counted apart (``same_task_overlap_after_heal_s``);
 - the instances' reservation counts: made (and of them implicit: derived by the peers, no
   message), messages sent, said again, released, expired, conflicts resolved, starts refused by
   the screen (a task counted at each decision it was refused at).
@@ -143,15 +145,23 @@ class WaterspaceWatch:
                 self._inside[key] = inside
 
     def _overlapping(self, held: list[Reservation], now_s: float) -> None:
-        now_pairs: set[tuple[int, int]] = set()
+        now_pairs: dict[tuple[int, int], list[str]] = {}
         for a, b in itertools.combinations(sorted(held), 2):
             if a.vehicle != b.vehicle and a.box.overlaps(b.box) and a.band.overlaps(b.band):
-                now_pairs.add((min(a.vehicle, b.vehicle), max(a.vehicle, b.vehicle)))
-        for pair in now_pairs - set(self._open_overlaps):
-            episode = {"vehicles": list(pair), "from_s": round(now_s, 1), "to_s": None}
+                first, second = sorted((a, b), key=lambda r: r.vehicle)
+                pair = (first.vehicle, second.vehicle)
+                now_pairs[pair] = [str(first.task_id), str(second.task_id)]
+        for pair in set(now_pairs) - set(self._open_overlaps):
+            episode = {
+                "vehicles": list(pair),
+                "tasks": now_pairs[pair],
+                "same_task": len(set(now_pairs[pair])) == 1,
+                "from_s": round(now_s, 1),
+                "to_s": None,
+            }
             self._open_overlaps[pair] = episode
             self.overlaps.append(episode)
-        for pair in set(self._open_overlaps) - now_pairs:
+        for pair in set(self._open_overlaps) - set(now_pairs):
             self._open_overlaps.pop(pair)["to_s"] = round(now_s, 1)
 
     def summary(self) -> dict[str, Any]:
@@ -183,6 +193,7 @@ class WaterspaceWatch:
             },
             "overlapping_reservations": [dict(e) for e in self.overlaps],
             "overlap_after_heal_s": self.overlap_after_heal_s(),
+            "same_task_overlap_after_heal_s": self.overlap_after_heal_s(same_task=True),
             "separation": [
                 {
                     "pair": f"{a}/{b}",
@@ -194,14 +205,19 @@ class WaterspaceWatch:
             ],
         }
 
-    def overlap_after_heal_s(self, end_s: float | None = None) -> float | None:
-        """The longest an overlap lasted past the heal of a partition before it (None: no
+    def overlap_after_heal_s(
+        self, end_s: float | None = None, *, same_task: bool = False
+    ) -> float | None:
+        """The longest an overlap of two vehicles' water for different tasks (``same_task``:
+        for one task both claimed) lasted past the heal of a partition before it (None: no
         partition); one still open counts to ``end_s`` (default: the last sample)."""
         if not self.heals_s:
             return None
         last_s = self._last_s if end_s is None else end_s
         longest = 0.0
         for episode in self.overlaps:
+            if episode["same_task"] != same_task:
+                continue
             until_s = episode["to_s"] if episode["to_s"] is not None else last_s
             heals = [h for h in self.heals_s if h <= (until_s if until_s is not None else h)]
             if heals and until_s is not None:
