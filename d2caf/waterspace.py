@@ -110,7 +110,7 @@ class WaterspaceCounts:
     """Messages that said a held reservation again (its repeat, a catch-up)."""
     released: int = 0
     expired: int = 0
-    """Reservations of others that died unrenewed and unreleased."""
+    """Reservations of others that died unreleased (their vehicle fell silent)."""
     resolved: int = 0
     """Double reservations this instance's vehicles yielded by the rule."""
     blocked: int = 0
@@ -152,10 +152,6 @@ class Waterspace:
     @property
     def lifetime_s(self) -> float:
         return self.settings.lifetime_periods * self.status_period_s
-
-    @property
-    def renew_s(self) -> float:
-        return self.settings.renew_periods * self.status_period_s
 
     def held(self) -> list[Reservation]:
         """The reservations this instance's vehicles hold now."""
@@ -228,7 +224,7 @@ class Waterspace:
 
     def catch_up(self, now_s: float) -> None:
         """A peer heard again after a silence: say what we hold at once, so that a double
-        reservation made meanwhile is settled now, not at the next renewal."""
+        reservation made meanwhile is settled now."""
         for held in self._held.values():
             held.say_s = min(held.say_s, now_s)
 
@@ -236,7 +232,8 @@ class Waterspace:
     def step(
         self, now_s: float, agents: Sequence[_AgentLike], tasks: TaskManager | None
     ) -> list[tuple[str, dict[str, Any]]]:
-        """Reserve, renew and release for the agents' current tasks; the messages to send."""
+        """Reserve, say and release for the agents' current tasks; the messages to send (only
+        what the peers cannot derive)."""
         self.now_s = max(self.now_s, now_s)
         out: list[tuple[str, dict[str, Any]]] = []
         if not self.settings.enabled or tasks is None:
@@ -314,7 +311,7 @@ class Waterspace:
 
     def _count_expired(self, now_s: float, tasks: TaskManager) -> None:
         # a task's outcome heard ends its reservations (if it is reopened and taken again by
-        # the same vehicle, its renewals bring the reservation back)
+        # the same vehicle, its claim brings the reservation back)
         self._ended = {
             entry.task_id
             for entry in self.table.entries()
@@ -379,9 +376,9 @@ class Waterspace:
 
     # -- what allocators and plans see ------------------------------------------------------------
     def live(self, now_s: float, *, exclude: Iterable[int] = ()) -> list[Reservation]:
-        """The live reservations of vehicles not in ``exclude``: not released, for a task whose
-        outcome this instance has not heard, and renewed within the lifetime or of an instance
-        heard within it (and not a lifetime past the window's end)."""
+        """The live reservations of vehicles not in ``exclude``: those said (not released, for a
+        task whose outcome this instance has not heard, of an instance heard within the lifetime
+        and not a lifetime past the window's end) and the implicit ones of held tasks."""
         skip = set(exclude)
         said = [r for r in self.table.entries() if r.vehicle not in skip and self._alive(r, now_s)]
         keys = {r.key for r in said}

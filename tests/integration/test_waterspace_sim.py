@@ -1,6 +1,7 @@
 """Waterspace management in the simulated squad: the default scenario with waterspace on (the
 survey vehicle in a depth band of its own, a no-go zone across its transit), clean and under
-25 % frame loss with a 10-minute partition of the survey vehicle."""
+25 % frame loss with a 10-minute partition of the survey vehicle; and the clearance scenario
+(waterspace on, two no-go zones) under the same faults."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from d2caf.tasks import TaskArea, TaskManager
 from d2caf.waterspace_geometry import Box, segment_crosses
 from d2caf.yamlfile import parse_yaml
 from d2caf_sitl.plot import plot_run
-from d2caf_sitl.scenario import default_scenario_path, load_scenario
+from d2caf_sitl.scenario import default_scenario_path, load_scenario, scenario_file
 from d2caf_sitl.squad import SquadSimulation
 
 CABLE = {
@@ -108,7 +109,30 @@ def test_after_a_healed_partition_no_two_vehicles_hold_overlapping_water_for_lon
     healed_s = PARTITION_AT_S + PARTITION_FOR_S
     end_s = report["sim_time_s"]
     for episode in waterspace["overlapping_reservations"]:
+        if episode["same_task"]:
+            continue  # two vehicles that claimed one task: the task merge ends it
         until_s = end_s if episode["to_s"] is None else episode["to_s"]
         after_heal_s = until_s - max(episode["from_s"], healed_s)
         # one status period, and the instances' step and allocation period to act on it
         assert after_heal_s <= STATUS_PERIOD_S + 12.0, episode
+    assert 0.0 <= waterspace["overlap_after_heal_s"] <= STATUS_PERIOD_S + 12.0
+
+
+def test_a_clearance_under_loss_and_a_survey_vehicles_partition_keeps_its_water_apart() -> None:
+    """The clearance as shipped (waterspace on, two no-go zones), 25 % of frames lost and
+    survey-1 cut off for 10 minutes: the mission completes, nobody enters another's live
+    water or a no-go zone, and no overlap of two vehicles' water for different tasks outlasts
+    a status period past the heal (the yield rule); most reservations cost no byte."""
+    document = parse_yaml(scenario_file("clearance").read_text(), "clearance.yaml", ConfigError)
+    assert isinstance(document, dict)
+    document["faults"] = [{"kind": "drop", "loss": 0.25, "at_s": 0, "for_s": 28800}, PARTITION]
+    _, report = run(document)
+    waterspace = report["waterspace"]
+    assert report["mission_complete_s"] is not None
+    assert waterspace["intrusions"]["count"] == 0
+    assert waterspace["no_go_violations"]["count"] == 0
+    assert waterspace["overlap_after_heal_s"] is not None
+    assert waterspace["overlap_after_heal_s"] <= STATUS_PERIOD_S + 12.0
+    reservations = waterspace["reservations"]
+    assert reservations["implicit"] > reservations["made"] / 2
+    assert reservations["messages_sent"] < reservations["made"]
