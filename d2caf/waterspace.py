@@ -48,9 +48,10 @@ from d2caf.plans import PerformanceModel, PlanParams, plan_task, predict_plan
 from d2caf.tasks import Task, TaskId, TaskManager, TaskState
 from d2caf.waterspace_geometry import Box, DepthBand
 from d2caf.waterspace_implicit import (
+    BAND_COPIES,
+    WHOLE_COLUMN,
     Collaborators,
     VehicleBands,
-    band_around,
     held_tasks,
     implied_box,
     needs_saying,
@@ -147,7 +148,10 @@ class Waterspace:
     _own: set[int] = field(default_factory=set)
     _bands: VehicleBands = field(default_factory=VehicleBands)
     _said: VehicleBands = field(default_factory=VehicleBands)
-    _unplaced: dict[tuple[int, TaskId], tuple[dict[str, Any], float]] = field(default_factory=dict)
+    _copies: dict[int, int] = field(default_factory=dict)
+    _unplaced: dict[tuple[int, TaskId], list[tuple[dict[str, Any], float]]] = field(
+        default_factory=dict
+    )
 
     @property
     def lifetime_s(self) -> float:
@@ -169,7 +173,8 @@ class Waterspace:
             box = self._derived_box(message)
             if box is None:  # its task is not known here yet: placed once it is
                 key = (int(message.get("vehicle", -1)), TaskId.from_message(message["task_id"]))
-                self._unplaced[key] = (dict(message), now_s)
+                # every copy is kept: their join is the same in any order
+                self._unplaced.setdefault(key, []).append((dict(message), now_s))
                 if source is not None:
                     self._source[key] = source
                 return None
@@ -196,13 +201,20 @@ class Waterspace:
         return None if task is None else implied_box(task, band, self.settings)
 
     def _place_unplaced(self, now_s: float) -> None:
-        for key, (message, heard_s) in list(self._unplaced.items()):
-            if now_s - heard_s > self.lifetime_s:
-                del self._unplaced[key]
-            elif (box := self._derived_box(message)) is not None:
-                del self._unplaced[key]
+        for key, copies in list(self._unplaced.items()):
+            waiting = [(m, heard_s) for m, heard_s in copies if now_s - heard_s <= self.lifetime_s]
+            self._unplaced[key] = waiting
+            if not waiting or self._derived_box(waiting[0][0]) is None:
+                if not waiting:
+                    del self._unplaced[key]
+                continue
+            del self._unplaced[key]
+            for message, heard_s in waiting:
                 reservation = reservation_from_message(
-                    message, now_s=heard_s, lifetime_s=self.lifetime_s, box=box
+                    message,
+                    now_s=heard_s,
+                    lifetime_s=self.lifetime_s,
+                    box=self._derived_box(message),
                 )
                 if reservation.vehicle not in self._own:
                     self._bands.merge(reservation.vehicle, reservation.task_id, reservation.band)
@@ -279,6 +291,7 @@ class Waterspace:
     def _say(self, held: _Held, now_s: float) -> tuple[str, dict[str, Any]]:
         reservation = held.reservation
         self._said.merge(reservation.vehicle, reservation.task_id, reservation.band)
+        self._copies[reservation.vehicle] = self._copies.get(reservation.vehicle, 0) + 1
         self.counts.sent += 1
         return (RESERVATION_KEY, reservation.message(now_s, with_box=held.with_box))
 
@@ -300,6 +313,7 @@ class Waterspace:
         needed, with_box = needs_saying(
             footprint.box, footprint.band, task, said_band, self.settings
         )
+        needed = needed or self._copies.get(agent.vehicle_id, 0) < BAND_COPIES
         return _Held(self.table.merge(reservation), now_s if needed else math.inf, with_box)
 
     def _release(self, vehicle_id: int) -> None:
@@ -346,10 +360,7 @@ class Waterspace:
 
     def _band_of(self, vehicle: int) -> DepthBand:
         said = self._bands.band(vehicle)
-        if said is not None:
-            return said
-        known = None if self.collaborators is None else self.collaborators.get(vehicle)
-        return band_around(None if known is None else known.depth_m, self.settings)
+        return WHOLE_COLUMN if said is None else said
 
     def _implicit(self, now_s: float) -> list[Reservation]:
         """The reservations that follow from the tasks held by other instances' vehicles heard

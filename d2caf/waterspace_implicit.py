@@ -9,18 +9,19 @@ role's depth). So a peer takes for a held task of vehicle ``v``:
 - the box: the footprint of the task's plan with the default plan parameters
   (:func:`implied_box`), unless ``v`` said a box of its own for that task;
 - the band: the one ``v`` said for that task, else the one it said for its greatest task id
-  (:class:`VehicleBands`, a join: the same whatever the order heard), else the band around the
-  depth of its last Status, else the whole water column.
+  (:class:`VehicleBands`, a join: the same whatever the order heard), else the whole water
+  column (a Status's depth is no guide: a vehicle diving to its band passes through others).
 
 The holder works out the same (:func:`needs_saying`) from what it has said itself, and sends a
 ``d2caf.Reservation`` only when the peers' derivation would be wrong: a band other than the one
-it said last (its first task of the mission), or a box larger than the implied one. Such a
-message carries the box only when the box cannot be derived. Sans-I/O, deterministic.
+it said last (its first task of the mission), or a box larger than the implied one; and until
+its band has gone out :data:`BAND_COPIES` times, so that a lossy link does not leave a peer
+without it. Such a message carries the box only when the box cannot be derived. Sans-I/O,
+deterministic.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
@@ -35,9 +36,9 @@ if TYPE_CHECKING:
     from d2caf.waterspace_model import WaterspaceSettings
 
 __all__ = [
+    "BAND_COPIES",
     "WHOLE_COLUMN",
     "VehicleBands",
-    "band_around",
     "box_within",
     "held_tasks",
     "implied_box",
@@ -45,10 +46,10 @@ __all__ = [
 ]
 
 WHOLE_COLUMN = DepthBand(0.0, 11000.0)
-"""The band of a vehicle whose depth nothing tells: all of it (conservative)."""
-_DEPTH_GRID_M = 2.0
-_AT_DEPTH_M = 1.0
-"""A Status depth below this is a vehicle at the surface, not at its working depth."""
+"""The band of a vehicle that has said none: all of it (conservative)."""
+BAND_COPIES = 3
+"""A vehicle says its band in its first reservations until it went out this many times (with
+a quarter of the frames lost, all three are lost once in 64)."""
 _HELD = (TaskState.CLAIMED, TaskState.ACTIVE)
 _ENDED = (TaskState.DONE, TaskState.FAILED, TaskState.ABANDONED, TaskState.CANCELLED)
 
@@ -58,8 +59,6 @@ class _Collaborator(Protocol):
     def id(self) -> int: ...
     @property
     def last_heard_s(self) -> float: ...
-    @property
-    def depth_m(self) -> float | None: ...
     @property
     def current_task(self) -> Mapping[str, Any] | None: ...
 
@@ -87,16 +86,6 @@ class VehicleBands:
     def band(self, vehicle: int) -> DepthBand | None:
         held = self._bands.get(vehicle)
         return None if held is None else held[1]
-
-
-def band_around(depth_m: float | None, settings: WaterspaceSettings) -> DepthBand:
-    """The band of a vehicle last heard at ``depth_m`` (on the message's grid), or the whole
-    column when it was at the surface or its depth is unknown."""
-    if depth_m is None or not math.isfinite(depth_m) or depth_m < _AT_DEPTH_M:
-        return WHOLE_COLUMN
-    top = max(0.0, math.floor((depth_m - settings.band_half_m) / _DEPTH_GRID_M) * _DEPTH_GRID_M)
-    bottom = math.ceil((depth_m + settings.band_half_m) / _DEPTH_GRID_M - 1e-9) * _DEPTH_GRID_M
-    return DepthBand(top, bottom)
 
 
 _BOX_CACHE: dict[tuple[object, float, float], Box | None] = {}

@@ -76,6 +76,8 @@ class WaterspaceWatch:
     present_at_reservation: int = 0
     no_go: _Inside = field(default_factory=_Inside)
     overlaps: list[dict[str, Any]] = field(default_factory=list)
+    intrusion_log: list[dict[str, Any]] = field(default_factory=list)
+    """Each entry: who went into whose water, when, and what the intruder's instance knew."""
     _inside: dict[tuple[str, str], bool] = field(default_factory=dict)
     _where: dict[tuple[str, object], str] = field(default_factory=dict)
     _open_overlaps: dict[tuple[int, int], dict[str, Any]] = field(default_factory=dict)
@@ -98,7 +100,7 @@ class WaterspaceWatch:
             if app.waterspace is not None:
                 self._counts[name] = vars(app.waterspace.counts).copy()
         self._separation(listed)
-        self._intrusions(listed, held, dt_s)
+        self._intrusions(listed, held, dt_s, now_s, apps)
         self._no_go(listed, dt_s)
         self._overlapping(held, now_s)
 
@@ -112,7 +114,14 @@ class WaterspaceWatch:
                 pair.vertical_at_closest_m = vertical
             pair.min_vertical_m = min(pair.min_vertical_m, vertical)
 
-    def _intrusions(self, bodies: list[Body], held: list[Reservation], dt_s: float) -> None:
+    def _intrusions(
+        self,
+        bodies: list[Body],
+        held: list[Reservation],
+        dt_s: float,
+        now_s: float,
+        apps: Mapping[str, Application],
+    ) -> None:
         for body in bodies:
             for reservation in held:
                 if reservation.vehicle == body.node_id:
@@ -126,6 +135,7 @@ class WaterspaceWatch:
                 elif before == "out" and inside:
                     now = "in"
                     self.intrusions.entries += 1
+                    self.intrusion_log.append(_entry(body, reservation, now_s, apps))
                 elif before == "in" and inside:
                     now = "in"
                     self.intrusions.seconds += dt_s
@@ -186,6 +196,7 @@ class WaterspaceWatch:
                 "count": self.intrusions.entries,
                 "seconds": round(self.intrusions.seconds, 1),
                 "present_at_reservation": self.present_at_reservation,
+                "entries": [dict(e) for e in self.intrusion_log],
             },
             "no_go_violations": {
                 "count": self.no_go.entries,
@@ -223,6 +234,27 @@ class WaterspaceWatch:
             if heals and until_s is not None:
                 longest = max(longest, until_s - max(episode["from_s"], max(heals)))
         return round(longest, 1)
+
+
+def _entry(
+    body: Body, reservation: Reservation, now_s: float, apps: Mapping[str, Application]
+) -> dict[str, Any]:
+    """An intrusion, with the reservation as the intruder's instance knew it (None: unknown)."""
+    known: list[float] | None = None
+    for app in apps.values():
+        if app.waterspace is None or all(a.vehicle_id != body.node_id for a in app.agents):
+            continue
+        for seen in app.waterspace.live(now_s, exclude=(body.node_id,)):
+            if seen.key == reservation.key:
+                known = [seen.band.top_m, seen.band.bottom_m]
+    return {
+        "vehicle": body.node_id,
+        "into": reservation.vehicle,
+        "task": str(reservation.task_id),
+        "at_s": round(now_s, 1),
+        "band": [reservation.band.top_m, reservation.band.bottom_m],
+        "band_known_to_intruder": known,
+    }
 
 
 def _within(body: Body, box: Box, band: DepthBand) -> bool:

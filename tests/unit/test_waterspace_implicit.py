@@ -16,7 +16,7 @@ from d2caf.plans import PlanParams
 from d2caf.tasks import Task, TaskManager
 from d2caf.waterspace import RESERVATION_KEY, Waterspace, WaterspaceSettings, footprint_of
 from d2caf.waterspace_geometry import DepthBand
-from d2caf.waterspace_implicit import WHOLE_COLUMN, band_around, box_within, implied_box
+from d2caf.waterspace_implicit import BAND_COPIES, WHOLE_COLUMN, box_within, implied_box
 from d2caf_codecs.sets import d2caf_message_set
 
 CODEC = d2caf_message_set()["Reservation"]
@@ -44,7 +44,8 @@ class FakeAgent:
 @dataclass
 class Mate:
     last_heard_s: float
-    depth_m: float | None
+    current_task: dict[str, Any] | None = None
+    id: int = 2
 
 
 @dataclass
@@ -53,6 +54,9 @@ class Mates:
 
     def get(self, collaborator_id: int) -> Mate | None:
         return self.known.get(collaborator_id)
+
+    def collaborators(self) -> list[Mate]:
+        return list(self.known.values())
 
 
 class Instance:
@@ -126,16 +130,19 @@ def feasible(instance: Instance, task: Task, now_s: float) -> bool:
     return screened[task.id].feasible
 
 
-def test_the_first_task_says_its_band_compactly_and_the_next_in_that_band_costs_nothing() -> None:
+def test_the_first_tasks_say_their_band_compactly_and_the_next_in_that_band_cost_nothing() -> None:
     link = Link(Instance(2), Instance(3))
-    first = link.create(3, 500.0, 500.0)
+    zeroth, first = link.create(3, 100.0, 100.0), link.create(3, 500.0, 500.0)
     second, near_second = link.create(3, 900.0, 500.0), link.create(3, 930.0, 500.0)
-    link.run(2, first, 0.0)
+    link.run(2, zeroth, 0.0)
     said = link.step(0.0)
     assert len(said) == 1 and said[0][1].get("box") is None  # the box follows from the task
     assert len(CODEC.encode(said[0][1])) == 7
     assert len(link.step(PERIOD_S)) == 1  # said once more: a lost frame must not hide it
     assert link.step(2 * PERIOD_S) == []
+    link.finish(2, zeroth, 150.0)
+    link.run(2, first, 160.0)  # the band has gone out twice: a third time, on a lossy link
+    assert len(link.step(160.0)) == 1
     link.finish(2, first, 300.0)
     link.run(2, second, 310.0)
     assert link.step(310.0) == []  # the claim and the band said before: nothing to send
@@ -146,6 +153,7 @@ def test_the_first_task_says_its_band_compactly_and_the_next_in_that_band_costs_
     mine = footprint_of(second, PlanParams(), SETTINGS)
     assert (held[0].box, held[0].band) == (mine.box, mine.band)
     assert link.instances[2].space.counts.implicit == 1
+    assert link.instances[2].space.counts.sent >= BAND_COPIES
     link.finish(2, second, 400.0)
     assert link.step(400.0) == [] and feasible(peer, near_second, 410.0)
 
@@ -176,16 +184,19 @@ def test_a_band_said_before_its_task_is_heard_is_placed_when_the_task_comes() ->
     assert held.task_id == made.task.id and held.band == DepthBand(6.0, 14.0)
 
 
-def test_with_no_band_said_the_status_depth_gives_it_else_the_whole_column() -> None:
-    mates = Mates({2: Mate(0.0, 20.4)})
+def test_a_vehicle_that_said_no_band_holds_the_whole_column_while_it_is_heard() -> None:
+    mates = Mates({2: Mate(0.0, {"task_id": {"creator": 3, "sequence": 1}})})
     peer = Instance(3)
     peer.space.collaborators = mates
-    made = peer.tasks.create("reacquire", 500.0, 500.0, now_s=0.0).task
-    peer.tasks.claim(made.id, now_s=0.0, vehicle=2)
-    (held,) = peer.space.live(10.0)
-    assert held.band == DepthBand(16.0, 24.0) == band_around(20.4, SETTINGS)
-    mates.known[2] = Mate(0.0, 0.2)  # at the surface: its working depth is unknown
-    assert peer.space.live(10.0)[0].band == WHOLE_COLUMN
+    claimed = peer.tasks.create("reacquire", 500.0, 500.0, now_s=0.0).task
+    named = peer.tasks.create("reacquire", 900.0, 500.0, now_s=0.0).task  # sequence 1
+    peer.tasks.claim(claimed.id, now_s=0.0, vehicle=2)
+    # the merged claim, and the task its Status names (its claim was lost): both held
+    held = peer.space.live(10.0)
+    assert [(r.task_id, r.band) for r in held] == [
+        (claimed.id, WHOLE_COLUMN),
+        (named.id, WHOLE_COLUMN),
+    ]
     lifetime_s = SETTINGS.lifetime_periods * PERIOD_S
     assert peer.space.live(lifetime_s + 1.0) == []  # not heard for a lifetime: expired
 
