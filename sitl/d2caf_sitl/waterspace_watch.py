@@ -8,7 +8,9 @@
   mission, and the vertical separation at their closest horizontal approach;
 - intrusions: a vehicle entering another vehicle's live reservation (its box and depth band),
   counted once per entry, with the seconds spent inside; a vehicle that was inside already when
-  the reservation was made is counted apart (``present_at_reservation``): it did not go in;
+  the reservation was made is counted apart (``present_at_reservation``): it did not go in; so
+  is one that works the same task (``same_task``: both vehicles claimed it, a race of their
+  allocators that the task merge ends, outside the yield rule); ``entries`` lists them all;
 - no-go violations: entries into an operator's no-go zone, and seconds inside;
 - the episodes in which two vehicles held overlapping reservations (after a partition heals,
   the yield rule ends them), and the longest time any of them lasted past a partition's heal
@@ -77,6 +79,9 @@ class WaterspaceWatch:
     no_go: _Inside = field(default_factory=_Inside)
     overlaps: list[dict[str, Any]] = field(default_factory=list)
     intrusion_log: list[dict[str, Any]] = field(default_factory=list)
+    same_task_entries: int = 0
+    """Entries of a vehicle that works the same task (two claimed it): not counted as
+    intrusions, which are into water held for another task."""
     """Each entry: who went into whose water, when, and what the intruder's instance knew."""
     _inside: dict[tuple[str, str], bool] = field(default_factory=dict)
     _where: dict[tuple[str, object], str] = field(default_factory=dict)
@@ -122,6 +127,7 @@ class WaterspaceWatch:
         now_s: float,
         apps: Mapping[str, Application],
     ) -> None:
+        doing = {(r.vehicle, r.task_id) for r in held}
         for body in bodies:
             for reservation in held:
                 if reservation.vehicle == body.node_id:
@@ -133,9 +139,14 @@ class WaterspaceWatch:
                     now = "present" if inside else "out"
                     self.present_at_reservation += inside
                 elif before == "out" and inside:
-                    now = "in"
-                    self.intrusions.entries += 1
-                    self.intrusion_log.append(_entry(body, reservation, now_s, apps))
+                    entry = _entry(body, reservation, now_s, apps)
+                    entry["same_task"] = (body.node_id, reservation.task_id) in doing
+                    self.intrusion_log.append(entry)
+                    now = "same" if entry["same_task"] else "in"  # "same": its seconds apart
+                    if entry["same_task"]:
+                        self.same_task_entries += 1
+                    else:
+                        self.intrusions.entries += 1
                 elif before == "in" and inside:
                     now = "in"
                     self.intrusions.seconds += dt_s
@@ -196,6 +207,7 @@ class WaterspaceWatch:
                 "count": self.intrusions.entries,
                 "seconds": round(self.intrusions.seconds, 1),
                 "present_at_reservation": self.present_at_reservation,
+                "same_task": self.same_task_entries,
                 "entries": [dict(e) for e in self.intrusion_log],
             },
             "no_go_violations": {

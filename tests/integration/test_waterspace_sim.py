@@ -104,7 +104,7 @@ def test_after_a_healed_partition_no_two_vehicles_hold_overlapping_water_for_lon
     faults = [{"kind": "drop", "loss": 0.25, "at_s": 0, "for_s": 21600}, PARTITION]
     _, report = run(scenario_document(faults=faults))
     waterspace = report["waterspace"]
-    assert waterspace["intrusions"]["count"] == 0
+    assert waterspace["intrusions"]["count"] == 0, waterspace["intrusions"]["entries"]
     assert waterspace["no_go_violations"]["count"] == 0
     healed_s = PARTITION_AT_S + PARTITION_FOR_S
     end_s = report["sim_time_s"]
@@ -129,7 +129,7 @@ def test_a_clearance_under_loss_and_a_survey_vehicles_partition_keeps_its_water_
     _, report = run(document)
     waterspace = report["waterspace"]
     assert report["mission_complete_s"] is not None
-    assert waterspace["intrusions"]["count"] == 0
+    assert waterspace["intrusions"]["count"] == 0, waterspace["intrusions"]["entries"]
     assert waterspace["no_go_violations"]["count"] == 0
     assert waterspace["overlap_after_heal_s"] is not None
     assert waterspace["overlap_after_heal_s"] <= STATUS_PERIOD_S + 12.0
