@@ -52,6 +52,7 @@ from d2caf.waterspace_implicit import (
     WHOLE_COLUMN,
     Collaborators,
     VehicleBands,
+    default_band,
     held_tasks,
     implied_box,
     needs_saying,
@@ -310,10 +311,10 @@ class Waterspace:
             expires_s=now_s + self.lifetime_s,
         )
         said_band = self._said.band(agent.vehicle_id)
-        needed, with_box = needs_saying(
-            footprint.box, footprint.band, task, said_band, self.settings
-        )
-        needed = needed or self._copies.get(agent.vehicle_id, 0) < BAND_COPIES
+        derived = said_band or default_band(task, self.settings)
+        needed, with_box = needs_saying(footprint.box, footprint.band, task, derived, self.settings)
+        if said_band is not None or derived is None:  # the peers rely on a band said
+            needed = needed or self._copies.get(agent.vehicle_id, 0) < BAND_COPIES
         return _Held(self.table.merge(reservation), now_s if needed else math.inf, with_box)
 
     def _release(self, vehicle_id: int) -> None:
@@ -358,9 +359,11 @@ class Waterspace:
         known = None if self.collaborators is None else self.collaborators.get(vehicle)
         return heard_s if known is None else max(heard_s, known.last_heard_s)
 
-    def _band_of(self, vehicle: int) -> DepthBand:
+    def _band_of(self, vehicle: int, task: Task) -> DepthBand:
         said = self._bands.band(vehicle)
-        return WHOLE_COLUMN if said is None else said
+        if said is not None:
+            return said
+        return default_band(task, self.settings) or WHOLE_COLUMN
 
     def _implicit(self, now_s: float) -> list[Reservation]:
         """The reservations that follow from the tasks held by other instances' vehicles heard
@@ -376,7 +379,7 @@ class Waterspace:
             if said is not None:
                 box, band = said.box, said.band
             else:
-                band = self._band_of(vehicle)
+                band = self._band_of(vehicle, task)
                 implied = implied_box(task, band, self.settings)
                 if implied is None:
                     continue

@@ -7,8 +7,9 @@ Shape (every key optional)::
       enabled: true            # reserve, screen starts and route around the others' water
       margin_m: 15             # added around a plan's bounding box
       band_half_m: 3           # added above and below the plan's depths
-      renew_periods: 30        # renew a held reservation at least every 30 status periods
-      lifetime_periods: 12     # expired: 12 periods with no renewal and its instance unheard
+      renew_periods: 30        # read, no longer used (nothing is renewed by message)
+      lifetime_periods: 12     # expired: its vehicle unheard for 12 status periods
+      depth_by_task_type: {survey: 20, reacquire: 10}   # the squad's usual depths: no message
       window_guard_s: 300
       depth_limits: {min_depth_m: 0, max_depth_m: 100}
       no_go:
@@ -23,7 +24,7 @@ from dataclasses import replace
 from typing import Any
 
 from d2caf.errors import ConfigError, UsageError
-from d2caf.validation import Boolean, Real, Text
+from d2caf.validation import Boolean, MappingOf, Real, Text
 from d2caf.validation.node import Node
 from d2caf.waterspace import NoGoZone, Waterspace, WaterspaceSettings
 from d2caf.waterspace_geometry import Box, DepthBand
@@ -47,6 +48,7 @@ WATERSPACE_KEYS = frozenset(
         "window_guard_s",
         "depth_limits",
         "no_go",
+        "depth_by_task_type",
     }
 )
 _ZONE_KEYS = frozenset(
@@ -71,6 +73,7 @@ def read_waterspace(node: Node) -> WaterspaceSettings:
     names = [zone.name for zone in zones if zone is not None]
     for name in sorted({n for n in names if names.count(n) > 1}):
         doc["no_go"].fail(f"zone name {name!r} is used twice")
+    depths = doc["depth_by_task_type"].read(MappingOf(_AT_LEAST_0), default={})
     return WaterspaceSettings(
         enabled=doc["enabled"].read(Boolean(), default=default.enabled),
         margin_m=doc["margin_m"].read(_AT_LEAST_0, default=default.margin_m),
@@ -81,6 +84,7 @@ def read_waterspace(node: Node) -> WaterspaceSettings:
         no_go=tuple(zone for zone in zones if zone is not None),
         min_depth_m=min_depth,
         max_depth_m=max(max_depth, min_depth),
+        depth_by_task_type=tuple(sorted(depths.items())),
     )
 
 
@@ -111,6 +115,7 @@ def waterspace_document(settings: WaterspaceSettings) -> dict[str, Any]:
         "window_guard_s": settings.window_guard_s,
         "depth_limits": {"min_depth_m": settings.min_depth_m, "max_depth_m": settings.max_depth_m},
         "no_go": [zone_document(zone) for zone in settings.no_go],
+        "depth_by_task_type": dict(settings.depth_by_task_type),
     }
 
 

@@ -9,8 +9,9 @@ role's depth). So a peer takes for a held task of vehicle ``v``:
 - the box: the footprint of the task's plan with the default plan parameters
   (:func:`implied_box`), unless ``v`` said a box of its own for that task;
 - the band: the one ``v`` said for that task, else the one it said for its greatest task id
-  (:class:`VehicleBands`, a join: the same whatever the order heard), else the whole water
-  column (a Status's depth is no guide: a vehicle diving to its band passes through others).
+  (:class:`VehicleBands`, a join: the same whatever the order heard), else the band of the
+  task type's usual depth (``depth_by_task_type``, the same on every instance), else the whole
+  water column (a Status's depth is no guide: a vehicle diving to its band passes through others).
 
 The holder works out the same (:func:`needs_saying`) from what it has said itself, and sends a
 ``d2caf.Reservation`` only when the peers' derivation would be wrong: a band other than the one
@@ -40,6 +41,7 @@ __all__ = [
     "WHOLE_COLUMN",
     "VehicleBands",
     "box_within",
+    "default_band",
     "held_tasks",
     "implied_box",
     "needs_saying",
@@ -111,6 +113,20 @@ def implied_box(task: Task, band: DepthBand, settings: WaterspaceSettings) -> Bo
         _BOX_CACHE.clear()
     _BOX_CACHE[key] = box
     return box
+
+
+def default_band(task: Task, settings: WaterspaceSettings) -> DepthBand | None:
+    """The band of ``task`` flown at its type's usual depth (``depth_by_task_type``), None when
+    the squad has none for its type or the task has no plan."""
+    depth_m = settings.default_depth_m(task.task_type)
+    if depth_m is None:
+        return None
+    from d2caf.waterspace_model import footprint_of
+
+    try:
+        return footprint_of(task, PlanParams(depth_m=depth_m), settings).band
+    except UsageError:
+        return None
 
 
 def box_within(inner: Box, outer: Box) -> bool:

@@ -71,6 +71,12 @@ class WaterspaceSettings:
     no_go: tuple[NoGoZone, ...] = ()
     min_depth_m: float = 0.0
     max_depth_m: float = 11000.0
+    depth_by_task_type: tuple[tuple[str, float], ...] = ()
+    """The squad's usual plan depth of each task type (every instance has the same): a
+    reservation in the band it gives is derived by the peers with no message at all."""
+
+    def default_depth_m(self, task_type: str) -> float | None:
+        return dict(self.depth_by_task_type).get(task_type)
 
 
 @dataclass(frozen=True)

@@ -422,7 +422,13 @@ def test_plans_keep_out_of_no_go_zones_and_depth_limits() -> None:
 # -- configuration ---------------------------------------------------------------------------------
 def test_the_section_reads_back_from_what_it_writes() -> None:
     zone = NoGoZone("wreck", Box(1.0, 2.0, 3.0, 4.0), DepthBand(5.0, 6.0))
-    settings = WaterspaceSettings(enabled=False, margin_m=9.0, no_go=(zone,), max_depth_m=80.0)
+    settings = WaterspaceSettings(
+        enabled=False,
+        margin_m=9.0,
+        no_go=(zone,),
+        max_depth_m=80.0,
+        depth_by_task_type=(("reacquire", 10.0), ("survey", 20.0)),
+    )
     assert check_waterspace(waterspace_document(settings), "x") == settings
 
 

@@ -62,10 +62,15 @@ class Mates:
 class Instance:
     """One instance with one vehicle, its own task list, a link to the others."""
 
-    def __init__(self, vehicle: int, params: PlanParams | None = None) -> None:
+    def __init__(
+        self,
+        vehicle: int,
+        params: PlanParams | None = None,
+        settings: WaterspaceSettings = SETTINGS,
+    ) -> None:
         self.tasks = TaskManager(MCM_TASKS, vehicle)
         self.agent = FakeAgent(f"v{vehicle}", vehicle, FakeAdapter(params or PlanParams()))
-        self.space = Waterspace(SETTINGS, PERIOD_S, tasks=self.tasks)
+        self.space = Waterspace(settings, PERIOD_S, tasks=self.tasks)
         self.vehicle = vehicle
 
     def hear(self, key: str, message: dict[str, Any], source: int, now_s: float) -> None:
@@ -156,6 +161,24 @@ def test_the_first_tasks_say_their_band_compactly_and_the_next_in_that_band_cost
     assert link.instances[2].space.counts.sent >= BAND_COPIES
     link.finish(2, second, 400.0)
     assert link.step(400.0) == [] and feasible(peer, near_second, 410.0)
+
+
+def test_a_band_the_squad_knows_for_the_task_type_costs_no_message_at_all() -> None:
+    usual = WaterspaceSettings(depth_by_task_type=(("reacquire", 10.0),))
+    link = Link(Instance(2, settings=usual), Instance(3, settings=usual))
+    task, near = link.create(3, 500.0, 500.0), link.create(3, 530.0, 500.0)
+    link.run(2, task, 0.0)
+    assert link.step(0.0) == [] and link.step(PERIOD_S) == []
+    peer = link.instances[3]
+    (held,) = peer.space.live(70.0)
+    assert held.band == footprint_of(task, PlanParams(depth_m=10.0), usual).band
+    assert not feasible(peer, near, 70.0)
+    # another depth than the usual one is said
+    deep = Link(Instance(2, PlanParams(depth_m=30.0), usual), Instance(3, settings=usual))
+    other = deep.create(3, 500.0, 500.0)
+    deep.run(2, other, 0.0)
+    (said,) = deep.step(0.0)
+    assert said[1]["top_m"] == 26.0
 
 
 def test_a_box_larger_than_the_implied_one_is_said_with_its_box() -> None:

@@ -7,7 +7,8 @@
 # reacquisition vehicles can neutralize (a neutralized mine leaves the world).
 # Waterspace management is on (docs/waterspace.md): the survey vehicles work at 20 m, the
 # reacquisition vehicles at 10 m (so that they may work over a box while it is swept), every
-# vehicle reserves its task's water (mostly at no byte: the squad derives it from the task's claim),
+# vehicle reserves its task's water (at no byte: the squad derives it from the task's claim and
+# its type's depth),
 # and two no-go zones lie across the survey vehicles' transits (a cable at any depth, a wreck from
 # 15 to 40 m, which the reacquisition vehicles pass over).
 name: clearance
@@ -33,6 +34,9 @@ reacquisition_sensor: {range_m: 10, dwell_s: 120, p_correct_class: 0.9}
 waterspace:
   enabled: true
   depth_by_role: {survey: 20, reacquire: 10}
+  # the same depths by task type, known to every instance: a reservation in its type's band
+  # costs no message at all
+  depth_by_task_type: {survey: 20, reacquire: 10, identify: 10, neutralize: 10}
   no_go:
     - {name: cable, east_min_m: -20, north_min_m: -100, east_max_m: 20, north_max_m: -15}
     - {name: wreck, east_min_m: 2030, north_min_m: -40, east_max_m: 2070, north_max_m: -10, top_m: 15, bottom_m: 40}
