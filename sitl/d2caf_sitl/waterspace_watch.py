@@ -8,12 +8,18 @@
   mission, and the vertical separation at their closest horizontal approach;
 - intrusions: a vehicle entering another vehicle's live reservation (its box and depth band),
   counted once per entry, with the seconds spent inside; a vehicle that was inside already when
-  the reservation was made is counted apart (``present_at_reservation``): it did not go in;
+  the reservation was made is counted apart (``present_at_reservation``): it did not go in; so
+  is one that works the same task (``same_task``: both vehicles claimed it, a race of their
+  allocators that the task merge ends, outside the yield rule); ``entries`` lists them all;
 - no-go violations: entries into an operator's no-go zone, and seconds inside;
 - the episodes in which two vehicles held overlapping reservations (after a partition heals,
-  the yield rule ends them);
-- the instances' reservation counts: made, renewed, released, expired, conflicts resolved,
-  starts refused by the screen (a task counted at each decision it was refused at).
+  the yield rule ends them), and the longest time any of them lasted past a partition's heal
+  (``overlap_after_heal_s``; an overlap that began later counts from its start). Two vehicles
+  that both claimed one task (a race of their allocators, which the task merge ends: the
+  yield rule is not for it) are counted apart (``same_task_overlap_after_heal_s``);
+- the instances' reservation counts: made (and of them implicit: derived by the peers, no
+  message), messages sent, said again, released, expired, conflicts resolved, starts refused by
+  the screen (a task counted at each decision it was refused at).
 """
 
 from __future__ import annotations
@@ -65,11 +71,18 @@ class WaterspaceWatch:
 
     settings: WaterspaceSettings
     enabled: bool
+    heals_s: tuple[float, ...] = ()
+    """When the scenario's partitions heal."""
     pairs: dict[tuple[str, str], _Pair] = field(default_factory=dict)
     intrusions: _Inside = field(default_factory=_Inside)
     present_at_reservation: int = 0
     no_go: _Inside = field(default_factory=_Inside)
     overlaps: list[dict[str, Any]] = field(default_factory=list)
+    intrusion_log: list[dict[str, Any]] = field(default_factory=list)
+    same_task_entries: int = 0
+    """Entries of a vehicle that works the same task (two claimed it): not counted as
+    intrusions, which are into water held for another task."""
+    """Each entry: who went into whose water, when, and what the intruder's instance knew."""
     _inside: dict[tuple[str, str], bool] = field(default_factory=dict)
     _where: dict[tuple[str, object], str] = field(default_factory=dict)
     _open_overlaps: dict[tuple[int, int], dict[str, Any]] = field(default_factory=dict)
@@ -92,7 +105,7 @@ class WaterspaceWatch:
             if app.waterspace is not None:
                 self._counts[name] = vars(app.waterspace.counts).copy()
         self._separation(listed)
-        self._intrusions(listed, held, dt_s)
+        self._intrusions(listed, held, dt_s, now_s, apps)
         self._no_go(listed, dt_s)
         self._overlapping(held, now_s)
 
@@ -106,7 +119,15 @@ class WaterspaceWatch:
                 pair.vertical_at_closest_m = vertical
             pair.min_vertical_m = min(pair.min_vertical_m, vertical)
 
-    def _intrusions(self, bodies: list[Body], held: list[Reservation], dt_s: float) -> None:
+    def _intrusions(
+        self,
+        bodies: list[Body],
+        held: list[Reservation],
+        dt_s: float,
+        now_s: float,
+        apps: Mapping[str, Application],
+    ) -> None:
+        doing = {(r.vehicle, r.task_id) for r in held}
         for body in bodies:
             for reservation in held:
                 if reservation.vehicle == body.node_id:
@@ -118,8 +139,14 @@ class WaterspaceWatch:
                     now = "present" if inside else "out"
                     self.present_at_reservation += inside
                 elif before == "out" and inside:
-                    now = "in"
-                    self.intrusions.entries += 1
+                    entry = _entry(body, reservation, now_s, apps)
+                    entry["same_task"] = (body.node_id, reservation.task_id) in doing
+                    self.intrusion_log.append(entry)
+                    now = "same" if entry["same_task"] else "in"  # "same": its seconds apart
+                    if entry["same_task"]:
+                        self.same_task_entries += 1
+                    else:
+                        self.intrusions.entries += 1
                 elif before == "in" and inside:
                     now = "in"
                     self.intrusions.seconds += dt_s
@@ -139,15 +166,23 @@ class WaterspaceWatch:
                 self._inside[key] = inside
 
     def _overlapping(self, held: list[Reservation], now_s: float) -> None:
-        now_pairs: set[tuple[int, int]] = set()
+        now_pairs: dict[tuple[int, int], list[str]] = {}
         for a, b in itertools.combinations(sorted(held), 2):
             if a.vehicle != b.vehicle and a.box.overlaps(b.box) and a.band.overlaps(b.band):
-                now_pairs.add((min(a.vehicle, b.vehicle), max(a.vehicle, b.vehicle)))
-        for pair in now_pairs - set(self._open_overlaps):
-            episode = {"vehicles": list(pair), "from_s": round(now_s, 1), "to_s": None}
+                first, second = sorted((a, b), key=lambda r: r.vehicle)
+                pair = (first.vehicle, second.vehicle)
+                now_pairs[pair] = [str(first.task_id), str(second.task_id)]
+        for pair in set(now_pairs) - set(self._open_overlaps):
+            episode = {
+                "vehicles": list(pair),
+                "tasks": now_pairs[pair],
+                "same_task": len(set(now_pairs[pair])) == 1,
+                "from_s": round(now_s, 1),
+                "to_s": None,
+            }
             self._open_overlaps[pair] = episode
             self.overlaps.append(episode)
-        for pair in set(self._open_overlaps) - now_pairs:
+        for pair in set(self._open_overlaps) - set(now_pairs):
             self._open_overlaps.pop(pair)["to_s"] = round(now_s, 1)
 
     def summary(self) -> dict[str, Any]:
@@ -160,6 +195,8 @@ class WaterspaceWatch:
             "enabled": self.enabled,
             "reservations": {
                 "made": totals.get("made", 0),
+                "implicit": totals.get("implicit", 0),
+                "messages_sent": totals.get("sent", 0),
                 "renewed": totals.get("renewed", 0),
                 "released": totals.get("released", 0),
                 "expired": totals.get("expired", 0),
@@ -170,12 +207,16 @@ class WaterspaceWatch:
                 "count": self.intrusions.entries,
                 "seconds": round(self.intrusions.seconds, 1),
                 "present_at_reservation": self.present_at_reservation,
+                "same_task": self.same_task_entries,
+                "entries": [dict(e) for e in self.intrusion_log],
             },
             "no_go_violations": {
                 "count": self.no_go.entries,
                 "seconds": round(self.no_go.seconds, 1),
             },
             "overlapping_reservations": [dict(e) for e in self.overlaps],
+            "overlap_after_heal_s": self.overlap_after_heal_s(),
+            "same_task_overlap_after_heal_s": self.overlap_after_heal_s(same_task=True),
             "separation": [
                 {
                     "pair": f"{a}/{b}",
@@ -186,6 +227,46 @@ class WaterspaceWatch:
                 for (a, b), pair in sorted(self.pairs.items())
             ],
         }
+
+    def overlap_after_heal_s(
+        self, end_s: float | None = None, *, same_task: bool = False
+    ) -> float | None:
+        """The longest an overlap of two vehicles' water for different tasks (``same_task``:
+        for one task both claimed) lasted past the heal of a partition before it (None: no
+        partition); one still open counts to ``end_s`` (default: the last sample)."""
+        if not self.heals_s:
+            return None
+        last_s = self._last_s if end_s is None else end_s
+        longest = 0.0
+        for episode in self.overlaps:
+            if episode["same_task"] != same_task:
+                continue
+            until_s = episode["to_s"] if episode["to_s"] is not None else last_s
+            heals = [h for h in self.heals_s if h <= (until_s if until_s is not None else h)]
+            if heals and until_s is not None:
+                longest = max(longest, until_s - max(episode["from_s"], max(heals)))
+        return round(longest, 1)
+
+
+def _entry(
+    body: Body, reservation: Reservation, now_s: float, apps: Mapping[str, Application]
+) -> dict[str, Any]:
+    """An intrusion, with the reservation as the intruder's instance knew it (None: unknown)."""
+    known: list[float] | None = None
+    for app in apps.values():
+        if app.waterspace is None or all(a.vehicle_id != body.node_id for a in app.agents):
+            continue
+        for seen in app.waterspace.live(now_s, exclude=(body.node_id,)):
+            if seen.key == reservation.key:
+                known = [seen.band.top_m, seen.band.bottom_m]
+    return {
+        "vehicle": body.node_id,
+        "into": reservation.vehicle,
+        "task": str(reservation.task_id),
+        "at_s": round(now_s, 1),
+        "band": [reservation.band.top_m, reservation.band.bottom_m],
+        "band_known_to_intruder": known,
+    }
 
 
 def _within(body: Body, box: Box, band: DepthBand) -> bool:
@@ -201,7 +282,10 @@ def watch_for(scenario: Scenario) -> WaterspaceWatch | None:
     if scenario.waterspace is None:
         return None
     settings = scenario.waterspace.settings
-    return WaterspaceWatch(settings, enabled=settings.enabled)
+    heals = tuple(
+        sorted(f.end_s for f in scenario.faults if f.kind == "partition" and f.end_s is not None)
+    )
+    return WaterspaceWatch(settings, enabled=settings.enabled, heals_s=heals)
 
 
 def bodies(nodes: Iterable[SimNode]) -> list[Body]:
