@@ -10,18 +10,40 @@ L-ALLIANCE ordering). Both are pure: no I/O, the time comes with the view.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping, Set
+from collections.abc import Iterable, Mapping, Sequence, Set
 
 from d2caf.allocation.base import HELD_STATES, AllocationView, Teammate, needs_doing
 from d2caf.allocation.parallel import held_beside
-from d2caf.allocation.planning import PlanVehicle, plan_routes
+from d2caf.allocation.planning import LegCost, PlanVehicle, plan_routes
 from d2caf.errors import UsageError
 from d2caf.tasks import Task, TaskId
 
-__all__ = ["OwnRoute", "PlannedDue", "SquadPlan", "fast_delays", "heard_on_tasks"]
+__all__ = ["OwnRoute", "PlannedDue", "SquadPlan", "fast_delays", "heard_on_tasks", "leg_cost"]
 
 OwnRoute = tuple[list[TaskId], dict[TaskId, float]]
 """This vehicle's planned tasks in order, and per planned task when its member should be done."""
+
+
+def leg_cost(view: AllocationView, planned: Sequence[Task]) -> LegCost:
+    """The squad plan's cost of a leg: vehicle ``vehicle_id`` from (east, north) doing
+    ``planned[index]`` (None: it cannot). The own vehicle from where it is uses its own
+    prediction; everything else the view's ``estimate``, which the view must carry."""
+    estimate, position, me = view.estimate, view.own_position, view.vehicle_id
+    if estimate is None:
+        raise UsageError("a squad plan needs the view's estimate")
+
+    def leg(vehicle_id: int, east: float, north: float, index: int) -> float | None:
+        task = planned[index]
+        if vehicle_id == me:
+            if task.task_type not in view.capabilities:
+                return None
+            own = view.own_predictions.get(task.id)
+            if (east, north) == position and own is not None:
+                return own.duration_s if own.feasible else None
+        prediction = estimate(vehicle_id, east, north, task)
+        return prediction.duration_s if prediction.feasible else None
+
+    return leg
 
 
 class SquadPlan:
@@ -74,21 +96,10 @@ class SquadPlan:
                 PlanVehicle(mate.vehicle_id, east, north, availability[mate.vehicle_id])
             )
 
-        def leg(vehicle_id: int, east: float, north: float, index: int) -> float | None:
-            task = planned[index]
-            if vehicle_id == me:
-                if task.task_type not in view.capabilities:
-                    return None
-                own = view.own_predictions.get(task.id)
-                if (east, north) == position and own is not None:
-                    return own.duration_s if own.feasible else None
-            prediction = estimate(vehicle_id, east, north, task)
-            return prediction.duration_s if prediction.feasible else None
-
         plan = plan_routes(
             vehicles,
             [(t.east_m, t.north_m) for t in planned],
-            leg,
+            leg_cost(view, planned),
             exact_max_tasks=self.exact_max_tasks,
         )
         route = [planned[j].id for j in plan.routes.get(me, [])]

@@ -17,6 +17,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 from d2caf.allocation.base import AllocationView, Teammate, needs_doing
+from d2caf.allocation.lalliance_plan import leg_cost
 from d2caf.allocation.planning import PlanVehicle, plan_routes
 from d2caf.tasks import Task, TaskId
 
@@ -61,21 +62,10 @@ def check_first_task(
             PlanVehicle(m.vehicle_id, m.east_m, m.north_m) for m in mates if m.vehicle_id != me
         ]
 
-        def leg(vehicle_id: int, east: float, north: float, index: int) -> float | None:
-            task = planned[index]
-            if vehicle_id == me:
-                if task.task_type not in view.capabilities:
-                    return None
-                prediction = view.own_predictions.get(task.id)
-                if (east, north) == position and prediction is not None:
-                    return prediction.duration_s if prediction.feasible else None
-            prediction = estimate(vehicle_id, east, north, task)
-            return prediction.duration_s if prediction.feasible else None
-
         result = plan_routes(
             vehicles,
             [(t.east_m, t.north_m) for t in planned],
-            leg,
+            leg_cost(view, planned),
             exact_max_tasks=exact_max_tasks,
         )
         makespan = max(result.makespan_s, own_vehicle.available_s)
