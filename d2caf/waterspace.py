@@ -28,7 +28,9 @@ What the squad does with the table:
 - **Routes.** :class:`d2caf.waterspace_routes.WaterspaceRouter` gives a vehicle's adapter an
   :class:`~d2caf.plans.Avoidance` that routes every leg of its plans around the boxes of the
   others' live reservations in its depth band and around the operator's no-go zones, and
-  refuses a plan that goes into a no-go zone or beyond the depth limits.
+  refuses a plan that goes into a no-go zone or beyond the depth limits. A reservation that
+  becomes known while a vehicle is on its way to its task's water, across the way, has the
+  task planned again from where the vehicle is (:mod:`d2caf.waterspace_transit`).
 
 The merge is a join (:meth:`Reservation.join`): whatever the order and however many copies of
 the messages are heard, the table ends the same. Sans-I/O: every method takes the time.
@@ -69,6 +71,7 @@ from d2caf.waterspace_model import (
     reservation_from_message,
     winner,
 )
+from d2caf.waterspace_transit import replan_transit
 
 __all__ = [
     "RESERVATION_KEY",
@@ -117,6 +120,8 @@ class WaterspaceCounts:
     """Double reservations this instance's vehicles yielded by the rule."""
     blocked: int = 0
     """Starts the screen refused (a task in another's live waterspace), counted per decision."""
+    rerouted: int = 0
+    """Transits planned again around water reserved after their plan was made."""
 
 
 @dataclass
@@ -125,6 +130,8 @@ class _Held:
     say_s: float
     """When it is said (again): infinity when the peers derive it."""
     with_box: bool = False
+    routed_around: set[tuple[int, TaskId]] = field(default_factory=set)
+    """The others' reservations live when the task's plan was made (its route knows them)."""
 
 
 @dataclass
@@ -267,6 +274,7 @@ class Waterspace:
                 if held is None:
                     continue
                 self._held[agent.vehicle_id] = held
+                held.routed_around = {r.key for r in self.live(now_s, exclude=(agent.vehicle_id,))}
                 self.counts.made += 1
                 if held.say_s == math.inf:
                     self.counts.implicit += 1
@@ -275,7 +283,9 @@ class Waterspace:
                 # to guess its band
                 out.append(self._say(held, now_s))
                 held.say_s = now_s + self.status_period_s
-            elif now_s >= held.say_s:
+                continue
+            self._keep_transit_clear(agent, task, held, now_s)
+            if now_s >= held.say_s:
                 held.reservation = self.table.merge(
                     replace(
                         held.reservation,
@@ -288,6 +298,19 @@ class Waterspace:
                 held.say_s = math.inf
         self._count_expired(now_s, tasks)
         return out
+
+    def _keep_transit_clear(self, agent: _AgentLike, task: Task, held: _Held, now_s: float) -> None:
+        """Plan the task again when its transit crosses water reserved since its plan was made
+        (:mod:`d2caf.waterspace_transit`)."""
+        status: VehicleStatus | None = agent.adapter.status
+        own_box = held.reservation.box
+        if status is None or own_box.contains((status.east_m, status.north_m)):
+            return  # at work in its own water: no transit to keep clear
+        others = self.live(now_s, exclude=(agent.vehicle_id,))
+        if not {r.key for r in others} - held.routed_around:
+            return
+        if replan_transit(agent.adapter, task, own_box, others, held.routed_around, now_s):
+            self.counts.rerouted += 1
 
     def _say(self, held: _Held, now_s: float) -> tuple[str, dict[str, Any]]:
         reservation = held.reservation

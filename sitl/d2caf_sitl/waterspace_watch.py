@@ -202,6 +202,7 @@ class WaterspaceWatch:
                 "expired": totals.get("expired", 0),
                 "conflicts_resolved": totals.get("resolved", 0),
                 "starts_refused": totals.get("blocked", 0),
+                "transits_rerouted": totals.get("rerouted", 0),
             },
             "intrusions": {
                 "count": self.intrusions.entries,
