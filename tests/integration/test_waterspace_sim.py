@@ -118,15 +118,20 @@ def test_after_a_healed_partition_no_two_vehicles_hold_overlapping_water_for_lon
     assert 0.0 <= waterspace["overlap_after_heal_s"] <= STATUS_PERIOD_S + 12.0
 
 
+def clearance_under_faults() -> dict[str, Any]:
+    """The clearance as shipped, 25 % of frames lost and survey-1 cut off for 10 minutes."""
+    document = parse_yaml(scenario_file("clearance").read_text(), "clearance.yaml", ConfigError)
+    assert isinstance(document, dict)
+    document["faults"] = [{"kind": "drop", "loss": 0.25, "at_s": 0, "for_s": 28800}, PARTITION]
+    return document
+
+
 def test_a_clearance_under_loss_and_a_survey_vehicles_partition_keeps_its_water_apart() -> None:
     """The clearance as shipped (waterspace on, two no-go zones), 25 % of frames lost and
     survey-1 cut off for 10 minutes: the mission completes, nobody enters another's live
     water or a no-go zone, and no overlap of two vehicles' water for different tasks outlasts
     a status period past the heal (the yield rule); most reservations cost no byte."""
-    document = parse_yaml(scenario_file("clearance").read_text(), "clearance.yaml", ConfigError)
-    assert isinstance(document, dict)
-    document["faults"] = [{"kind": "drop", "loss": 0.25, "at_s": 0, "for_s": 28800}, PARTITION]
-    _, report = run(document)
+    _, report = run(clearance_under_faults())
     waterspace = report["waterspace"]
     assert report["mission_complete_s"] is not None
     assert waterspace["intrusions"]["count"] == 0, waterspace["intrusions"]["entries"]
@@ -136,3 +141,16 @@ def test_a_clearance_under_loss_and_a_survey_vehicles_partition_keeps_its_water_
     reservations = waterspace["reservations"]
     assert reservations["implicit"] > reservations["made"] / 2
     assert reservations["messages_sent"] < reservations["made"]
+
+
+def test_a_transit_under_loss_keeps_out_of_water_reserved_after_its_plan_was_made() -> None:
+    """Seed 9 of the clearance under the faults: reacq-can's transit was planned before it heard
+    of reacq-ccl's next reservation, across it; it went in for 36 s until its transit was
+    planned again when the reservation became known (d2caf.waterspace_transit)."""
+    _, report = run(clearance_under_faults(), seed=9)
+    waterspace = report["waterspace"]
+    assert report["mission_complete_s"] is not None
+    assert waterspace["intrusions"]["count"] == 0, waterspace["intrusions"]["entries"]
+    assert waterspace["intrusions"]["seconds"] == 0.0
+    assert waterspace["no_go_violations"]["count"] == 0
+    assert waterspace["reservations"]["transits_rerouted"] > 0
