@@ -40,7 +40,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from d2caf.coalition import Coalition, CoalitionState, CoalitionTransition
+from d2caf.coalition import MAX_SQUAD_SIZE, Coalition, CoalitionState, CoalitionTransition
 from d2caf.codec import CodecRegistry
 from d2caf.collaborators import CollaboratorManager, Liveness
 from d2caf.comms import CommunicationsManager, DataStream
@@ -591,9 +591,9 @@ def test_its_own_frames_are_ignored_and_the_size_is_capped() -> None:
     c = coalition(local_id=0)
     c.on_sync(sync(0, 9), 0.0)
     assert c.squad_size == 1 and c.reported_sizes() == {}
-    for member in range(1, 70):
+    for member in range(1, 70):  # beyond 6-bit ids: a squad on 7-bit ids (d2caf-wide)
         c.on_heard(member, 1.0)
-    assert c.squad_size == 64
+    assert c.squad_size == 70 < MAX_SQUAD_SIZE  # the cap: what a Sync states at the widest ids
     c.set_capabilities(0b11)
     assert c.sync_message()["capability_bits"] == 0b11
 
