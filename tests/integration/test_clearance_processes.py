@@ -63,7 +63,13 @@ def _shape(tree: dict[str, Any]) -> tuple[str, str, float, list[str]]:
     return tree["type"], tree["state"], tree["progress_pct"], kinds
 
 
-@pytest.fixture(scope="module", params=[None, "micromodem"], ids=["broker", "micromodem"])
+# the Micro-Modem path of d2caf squad runs in make test with the small mission
+# (test_micromodem_squad_processes.py); the clearance through modems in make soak
+@pytest.fixture(
+    scope="module",
+    params=[None, pytest.param("micromodem", marks=pytest.mark.soak)],
+    ids=["broker", "micromodem"],
+)
 def run(
     request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
 ) -> tuple[subprocess.CompletedProcess[str], Path]:

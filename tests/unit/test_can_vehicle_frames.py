@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from d2caf_sitl.can_vehicle import CanVehicle
@@ -43,6 +43,8 @@ def _fresh(name: str, values: dict[str, float]) -> bytes:
     return bytes(message.encode(clamped, scaling=True, padding=False, strict=False))
 
 
+# each example encodes up to 120 frames twice with cantools: 200 examples cover the repeats
+@settings(max_examples=200)
 @given(frames)
 def test_every_frame_carries_what_cantools_encodes_for_its_values(
     plan: list[tuple[str, dict[str, float], int]],
