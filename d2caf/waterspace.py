@@ -313,12 +313,19 @@ class Waterspace:
         (:mod:`d2caf.waterspace_transit`)."""
         status: VehicleStatus | None = agent.adapter.status
         own_box = held.reservation.box
-        if status is None or own_box.contains((status.east_m, status.north_m)):
+        if status is None:
+            return
+        position = (float(status.east_m), float(status.north_m))
+        if own_box.contains(position):
             return  # at work in its own water: no transit to keep clear
         others = self.live(now_s, exclude=(agent.vehicle_id,))
         if not {r.key for r in others} - held.routed_around:
             return
-        if replan_transit(agent.adapter, task, own_box, others, held.routed_around, now_s):
+        params = plan_params_of(agent.adapter)
+        crossed = replan_transit(
+            agent.adapter, task, params, position, own_box, others, held.routed_around, now_s
+        )
+        if crossed is not None:
             self.counts.rerouted += 1
 
     def _say(self, held: _Held, now_s: float) -> tuple[str, dict[str, Any]]:

@@ -54,26 +54,21 @@ def newly_crossed(
 def replan_transit(
     adapter: Any,
     task: Task,
+    params: PlanParams,
+    position: tuple[float, float],
     own_box: Box,
     others: list[Reservation],
     routed_around: set[tuple[int, TaskId]],
     now_s: float,
 ) -> Reservation | None:
-    """Plan ``task`` again through ``adapter`` when its transit now crosses one of ``others``
-    (see the module documentation); the reservation it went around, or None. ``routed_around``
-    is updated to every reservation the current plan knows (also after a plan that failed: it
-    is not tried again each step)."""
-    status = getattr(adapter, "status", None)
-    if status is None:
-        return None
-    params = getattr(adapter, "plan_params", None) or getattr(adapter, "plan", None)
-    if not isinstance(params, PlanParams):
-        params = PlanParams()
+    """Plan ``task`` again through ``adapter`` (flying with ``params``, now at ``position``) when
+    its transit now crosses one of ``others`` (see the module documentation); the reservation it
+    went around, or None. ``routed_around`` is updated to every reservation the current plan
+    knows (also after a plan that failed: it is not tried again each step)."""
     try:
         first = plan_task(task, replace(params, avoid=None))[0]
     except (UsageError, IndexError):
         return None  # a task with no plan has no transit
-    position = (float(status.east_m), float(status.north_m))
     goal = (first.east_m, first.north_m)
     crossed = newly_crossed(position, goal, first.depth_m, own_box, others, routed_around)
     if crossed is None:
