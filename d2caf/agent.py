@@ -108,16 +108,10 @@ class Agent:
     def predict_fold(self, task: Task, tasks: TaskManager, now_s: float) -> Prediction:
         """The combined plan if ``task`` joined the held ones (infeasible, with the reason,
         when the agent may not hold it)."""
-        held = self.held(tasks)
-        problem = fold_problem(
-            self.dictionary,
-            task,
-            held,
-            self.adapter.capabilities(now_s),
-            vehicle_id=self.vehicle_id,
-        )
         if not self.parallel:
-            problem = "parallel execution is off"
+            return Prediction(False, reason="parallel execution is off")
+        held = self.held(tasks)
+        problem = fold_problem(self.dictionary, task, held, self.adapter.capabilities(now_s))
         if problem:
             return Prediction(False, reason=problem)
         return self.adapter.predict_folded(held[0], [*held[1:], task], now_s)

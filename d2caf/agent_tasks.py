@@ -36,8 +36,6 @@ def fold_problem(
     task: Task,
     held: Iterable[Task],
     capabilities: Iterable[str],
-    *,
-    vehicle_id: int,
 ) -> str:
     """Why the vehicle may not hold ``task`` beside the ``held`` ones (its primary first):
     "" when it may. The task must be a leaf that needs doing and nobody holds, of a type the
