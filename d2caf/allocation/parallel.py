@@ -124,10 +124,9 @@ def fold_candidates(
     out: dict[TaskId, Prediction] = {}
     for task in view.tasks:
         own = view.own_predictions.get(task.id)
-        if own is None or not own.feasible or task.state is not TaskState.OPEN:
+        if own is None or not own.feasible:
             continue
-        if not all(agent.dictionary.concurrent(h.task_type, task.task_type) for h in held):
-            continue
+        # predict_fold refuses (fold_problem) a task not open or not concurrent with all held
         prediction = agent.predict_fold(task, tasks, view.now_s)
         if prediction.feasible:
             out[task.id] = prediction
